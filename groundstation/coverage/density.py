@@ -1,0 +1,140 @@
+"""Density functions φ over the domain, each with its x-antiderivative.
+
+The engine turns every area integral into a boundary integral by Green's theorem,
+∬_R φ dA = ∮_∂R Φ dy with Φ(x, y) = ∫_{x_min}^x φ(s, y) ds, so each density provides φ and Φ in
+closed form. All methods are vectorised: x and y are arrays of one shape (domain units).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import ndtr
+
+from .domain import Rect
+
+_INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class Uniform:
+    """φ = value everywhere in the domain."""
+
+    domain: Rect
+    value_: float = 1.0
+
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.full(np.broadcast_shapes(np.shape(x), np.shape(y)), self.value_)
+
+    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.value_ * (x - self.domain.x_min) + 0.0 * y
+
+    @property
+    def length_scale(self) -> float:
+        """Smallest length over which φ changes appreciably (sets the quadrature spacing)."""
+        return self.domain.size
+
+
+@dataclass(frozen=True)
+class GaussianMixture:
+    """φ(q) = Σ_k w_k N(q; μ_k, Σ_k) with full 2×2 covariances (normalised Gaussians)."""
+
+    domain: Rect
+    means: np.ndarray  # (K, 2)
+    covariances: np.ndarray  # (K, 2, 2), symmetric positive definite
+    weights: np.ndarray  # (K,), ≥ 0
+    # Per component: N(q) = N(y; μy, Σyy) · N(x; μx + b (y - μy), s²) with b = Σxy/Σyy and
+    # s² = Σxx - Σxy²/Σyy; this factorisation gives Φ in closed form with the normal CDF.
+    _factors: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        cov = np.asarray(self.covariances, float)
+        syy = cov[:, 1, 1]
+        b = cov[:, 0, 1] / syy
+        s = np.sqrt(cov[:, 0, 0] - cov[:, 0, 1] ** 2 / syy)
+        sy = np.sqrt(syy)
+        object.__setattr__(self, "_factors", (b, s, sy))
+
+    def _components(self, x: np.ndarray, y: np.ndarray):
+        b, s, sy = self._factors
+        for k in range(len(self.weights)):
+            mx, my = self.means[k]
+            dy = y - my
+            gy = (self.weights[k] * _INV_SQRT_2PI / sy[k]) * np.exp(-0.5 * (dy / sy[k]) ** 2)
+            yield gy, (x - mx - b[k] * dy) / s[k], s[k], (self.domain.x_min - mx - b[k] * dy) / s[k]
+
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
+        for gy, tx, s, _ in self._components(x, y):
+            out += gy * (_INV_SQRT_2PI / s) * np.exp(-0.5 * tx * tx)
+        return out
+
+    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
+        for gy, tx, _, t0 in self._components(x, y):
+            out += gy * (ndtr(tx) - ndtr(t0))
+        return out
+
+    @property
+    def length_scale(self) -> float:
+        eig = np.linalg.eigvalsh(np.asarray(self.covariances, float))
+        return float(np.sqrt(eig.min()))
+
+
+@dataclass(frozen=True)
+class Raster:
+    """Bilinear interpolation of samples on a grid whose first and last points lie on the edges.
+
+    `values[r, c]` is φ at (x_c, y_r) with x_c = linspace(x_min, x_max, ncols) and
+    y_r = linspace(y_min, y_max, nrows): rows are y from low to high, columns x from low to high.
+    """
+
+    domain: Rect
+    values: np.ndarray  # (nrows, ncols), ≥ 0, both ≥ 2
+    _cum_rows: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.values, float)
+        dx = self.domain.width / (v.shape[1] - 1)
+        # Trapezoid integral of each row from x_min to every column knot: exact for linear pieces.
+        cum = np.zeros_like(v)
+        cum[:, 1:] = np.cumsum(0.5 * dx * (v[:, 1:] + v[:, :-1]), axis=1)
+        object.__setattr__(self, "_cum_rows", cum)
+
+    def _locate(self, x: np.ndarray, y: np.ndarray):
+        nrows, ncols = self.values.shape
+        d = self.domain
+        fx = np.clip((x - d.x_min) / d.width * (ncols - 1), 0.0, ncols - 1)
+        fy = np.clip((y - d.y_min) / d.height * (nrows - 1), 0.0, nrows - 1)
+        c = np.minimum(fx.astype(int), ncols - 2)
+        r = np.minimum(fy.astype(int), nrows - 2)
+        return r, c, fx - c, fy - r
+
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r, c, tx, ty = self._locate(np.asarray(x, float), np.asarray(y, float))
+        v = self.values
+        lo = v[r, c] + tx * (v[r, c + 1] - v[r, c])
+        hi = v[r + 1, c] + tx * (v[r + 1, c + 1] - v[r + 1, c])
+        return lo + ty * (hi - lo)
+
+    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        r, c, tx, ty = self._locate(np.asarray(x, float), np.asarray(y, float))
+        v, cum = self.values, self._cum_rows
+        dx = self.domain.width / (v.shape[1] - 1)
+
+        def row(rr: np.ndarray) -> np.ndarray:
+            # ∫ of the linear piece from knot c to x: dx (v_c t + (v_{c+1} - v_c) t² / 2)
+            a, b = v[rr, c], v[rr, c + 1]
+            return cum[rr, c] + dx * tx * (a + 0.5 * tx * (b - a))
+
+        lo, hi = row(r), row(r + 1)
+        return lo + ty * (hi - lo)
+
+    @property
+    def length_scale(self) -> float:
+        nrows, ncols = self.values.shape
+        return 4.0 * min(self.domain.width / (ncols - 1), self.domain.height / (nrows - 1))
+
+
+Density = Uniform | GaussianMixture | Raster

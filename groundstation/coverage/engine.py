@@ -1,0 +1,270 @@
+"""H(x), Theorem 1's per-robot quantities and the controller of eq. 9, computed exactly.
+
+Method. Inside the domain the joint detection probability is piecewise constant on the cells of
+the arrangement of sensing disks. With Green's theorem, ∬_C φ dA = ∮_∂C Φ dy, where
+Φ(x, y) = ∫_{x_min}^x φ(s, y) ds is known in closed form (see `density`). Summing over cells, each
+piece of a circle contributes (w_inside − w_outside) ∫ Φ dy, and each piece of the domain's right
+edge contributes w_inside ∫ Φ dy (Φ = 0 on the left edge, dy = 0 on the horizontal ones). So H,
+every m_i, m_b,i and c_b,i are one-dimensional integrals of smooth functions over arcs between
+breakpoints (circle-circle and circle-edge crossings), done with Gauss-Legendre quadrature. For a
+smooth density this converges exponentially; a dense grid converges like its cell size.
+
+Weights. On an arc of circle j, let W_j = ∏ (1 − P_k) over the other disks k containing it. Then
+  H      = Σ_j P_j ∫_{∂B_j∩D} W_j Φ dy + ∫_{right edge} (1 − ∏_{k covering}(1 − P_k)) Φ dy,
+  m_b,j  = P_j ∫_{∂B_j∩D} W_j φ ds        (P_N − P_{N∖j} = P_j W_j on ∂B_j),
+  m_i    = ∫_{∂B_i∩D} W_i Φ dy − Σ_{j≠i} P_j ∫_{∂B_j∩B_i∩D} W_{j∖i} Φ dy
+           + ∫_{right edge ∩ B_i} W_{∖i} Φ dy,
+where W_{j∖i} leaves out disk i. Only overlapping disks enter (Remark 1), so the cost is linear in
+N at a fixed density of robots.
+
+Edge cases (never NaN):
+- a circle wholly outside the domain (its disk covers the whole domain or lies outside it): m_b = 0,
+  the planar gradient is 0, the boundary centroid is undefined (`has_boundary` False; the
+  centroid is reported as the robot's own position);
+- zero mass under a disk (m_i ≤ 1e-12·H_max): the gain K/m_i of eq. 9 is undefined and the robot
+  holds (u_nominal = 0); the gradient is still reported;
+- coincident robots (same centre and radius to 1e-12 of the domain size): a point on one circle
+  counts as inside the other disk iff the other robot has the lower index. The result is the
+  one-sided value of a function that is not differentiable there.
+Altitudes must be positive (the paper's Assumption 1): z ≤ 0 raises ValueError.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+
+from .density import Density
+from .domain import Rect
+from .neighbours import padded_table, pairs_within
+from .sensing import SensingModel
+
+TWO_PI = 2.0 * np.pi
+
+
+@dataclass(frozen=True)
+class Quadrature:
+    """Gauss-Legendre nodes per piece, and the longest piece relative to the density's scale."""
+
+    nodes: int = 10
+    piece_per_scale: float = 0.5
+
+
+@cache
+def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(n)
+
+
+@dataclass(frozen=True)
+class CoverageProblem:
+    """Everything but the robots' states: domain, density, sensing model, θ and the gain K."""
+
+    domain: Rect
+    density: Density
+    sensing: SensingModel
+    tan_theta: float
+    gain: float = 1.0
+    quadrature: Quadrature = field(default_factory=Quadrature)
+
+    def radius(self, z: np.ndarray) -> np.ndarray:
+        """Sensing radius r = z·tan θ."""
+        return z * self.tan_theta
+
+
+@dataclass(frozen=True)
+class CoverageState:
+    """Result of one evaluation; arrays are indexed like the input positions (N robots)."""
+
+    H: float
+    H_max: float
+    mass: np.ndarray  # (N,) m_i^p
+    boundary_mass: np.ndarray  # (N,) m_b,i^p
+    boundary_centroid: np.ndarray  # (N, 2) c_b,i^p; the robot's own p_i where undefined
+    has_boundary: np.ndarray  # (N,) bool: m_b,i > 0, so c_b,i is defined
+    gradient: np.ndarray  # (N, 3) ∂H/∂x_i
+    u_nominal: np.ndarray  # (N, 3) eq. 9
+
+
+def _exclusive_products(factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Product over the last axis, and for each slot the product of all the other slots.
+
+    Prefix and suffix products rather than a division, which would fail where a factor is 0.
+    """
+    ones = np.ones((*factors.shape[:-1], 1))
+    before = np.cumprod(np.concatenate([ones, factors[..., :-1]], axis=-1), axis=-1)
+    after = np.cumprod(np.concatenate([ones, factors[..., :0:-1]], axis=-1), axis=-1)[..., ::-1]
+    return np.prod(factors, axis=-1), (before * after)[..., : factors.shape[-1]]
+
+
+def _line_crossings(p: np.ndarray, r: np.ndarray, domain: Rect) -> np.ndarray:
+    """Angles (N, 8) where each circle meets the domain's four edge lines; 0 where it does not."""
+    out = np.zeros((len(p), 8))
+    for k, (axis, value) in enumerate(
+        ((0, domain.x_min), (0, domain.x_max), (1, domain.y_min), (1, domain.y_max))
+    ):
+        c = (value - p[:, axis]) / np.where(r > 0, r, 1.0)
+        hit = np.abs(c) < 1.0
+        c = np.clip(c, -1.0, 1.0)
+        if axis == 0:  # cos θ = c
+            a, b = np.arccos(c), TWO_PI - np.arccos(c)
+        else:  # sin θ = c
+            a, b = np.mod(np.arcsin(c), TWO_PI), np.pi - np.arcsin(c)
+        out[:, 2 * k] = np.where(hit, a, 0.0)
+        out[:, 2 * k + 1] = np.where(hit, b, 0.0)
+    return out
+
+
+def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
+    """Evaluate H and every robot's Theorem 1 quantities and eq. 9 input.
+
+    positions: (N, 3) [x, y, z] in domain units, z > 0.
+    """
+    pos = np.asarray(positions, dtype=float).reshape(-1, 3)
+    n = len(pos)
+    if n and not np.all(pos[:, 2] > 0):
+        raise ValueError("every altitude must be positive (Assumption 1)")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("positions must be finite")
+    domain, density, quad = problem.domain, problem.density, problem.quadrature
+    p, z = pos[:, :2], pos[:, 2]
+    r = problem.radius(z)
+    prob = problem.sensing.prob(z)
+    miss = problem.sensing.miss(z)
+    nodes, weights = _gauss_legendre(quad.nodes)
+    piece = quad.piece_per_scale * density.length_scale
+    tol = 1e-12 * domain.size
+
+    nb = padded_table(n, *pairs_within(p, r))  # (N, K), -1 padded
+    valid = nb >= 0
+    # A sentinel circle far away, of radius 0 and miss probability 1, stands in for padding.
+    far = np.array([[domain.x_max + 1e6 * domain.size, domain.y_max]])
+    p_ext = np.concatenate([p, far])
+    r_ext, miss_ext = np.append(r, 0.0), np.append(miss, 1.0)
+    nb_p, nb_r = p_ext[nb], r_ext[nb]  # (N, K, 2), (N, K)
+
+    # Breakpoints on each circle: crossings with neighbour circles and with the edge lines, plus
+    # evenly spaced splits so that no piece is long relative to the density's scale.
+    delta = nb_p - p[:, None, :]
+    d = np.hypot(delta[..., 0], delta[..., 1])
+    ri = r[:, None]
+    coincident = valid & (d <= tol) & (np.abs(nb_r - ri) <= tol)
+    crossing = valid & (d > tol) & (d > np.abs(ri - nb_r)) & (d < ri + nb_r)
+    cos_a = np.clip((d**2 + ri**2 - nb_r**2) / (2.0 * np.where(crossing, d * ri, 1.0)), -1.0, 1.0)
+    beta, alpha = np.arctan2(delta[..., 1], delta[..., 0]), np.arccos(cos_a)
+    circle_angles = np.where(crossing[..., None], np.stack([beta - alpha, beta + alpha], -1), 0.0)
+    n_split = max(1, int(np.ceil(TWO_PI * (r.max() if n else 0.0) / piece)))
+    splits = np.broadcast_to(np.linspace(0.0, TWO_PI, n_split + 1), (n, n_split + 1))
+    angles = np.sort(
+        np.concatenate(
+            [
+                splits,
+                _line_crossings(p, r, domain),
+                np.mod(circle_angles.reshape(n, -1), TWO_PI),
+            ],
+            axis=1,
+        ),
+        axis=1,
+    )
+    lo, hi = angles[:, :-1], angles[:, 1:]  # (N, M) pieces
+    half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
+
+    # Which pieces lie in the domain, and which neighbour disks contain each piece.
+    rr = r[:, None]
+    mid_xy = p[:, None, :] + rr[..., None] * np.stack([np.cos(mid), np.sin(mid)], -1)
+    in_domain = domain.contains(mid_xy)  # (N, M)
+    gap = mid_xy[:, :, None, :] - nb_p[:, None, :, :]
+    covered = np.sum(gap * gap, axis=-1) < nb_r[:, None, :] ** 2  # (N, M, K)
+    lower_index = nb < np.arange(n)[:, None]
+    covered = np.where(coincident[:, None, :], (coincident & lower_index)[:, None, :], covered)
+    factor = np.where(covered, miss_ext[nb][:, None, :], 1.0)
+    W, W_without = _exclusive_products(factor)  # (N, M), (N, M, K)
+
+    # Gauss-Legendre along every piece.
+    theta = mid[..., None] + half[..., None] * nodes  # (N, M, G)
+    cos_t, sin_t = np.cos(theta), np.sin(theta)
+    x = p[:, 0, None, None] + rr[..., None] * cos_t
+    y = p[:, 1, None, None] + rr[..., None] * sin_t
+    phi = density.value(x, y)
+    scale = half * rr  # ds = r dθ
+    I_phi = scale * (phi @ weights)
+    I_F = scale * ((density.cum_x(x, y) * cos_t) @ weights)  # ∫ Φ dy, dy = r cos θ dθ
+    moments = np.stack([(phi * cos_t) @ weights, (phi * sin_t) @ weights], -1)
+    I_rel = (scale * rr)[..., None] * moments  # ∫ (q − p) φ ds
+
+    live = np.where(in_domain, W, 0.0)
+    boundary_mass = prob * np.sum(live * I_phi, axis=1)
+    first_moment = prob[:, None] * np.sum(live[..., None] * I_rel, axis=1)  # ∫(q − p)(…)φ ds
+    H = float(np.sum(prob * np.sum(live * I_F, axis=1)))
+    mass = np.sum(live * I_F, axis=1)
+    # Arcs of neighbour j inside disk i: weight −P_j W_{j∖i}.
+    inside_arcs = (in_domain[..., None] & covered) * W_without * I_F[..., None]  # (N, M, K)
+    to_neighbour = -prob[:, None] * np.sum(inside_arcs, axis=1)  # (N, K)
+    mass += np.bincount(nb[valid], weights=to_neighbour[valid], minlength=n)
+
+    edge_H, edge_mass, H_max = _right_edge(problem, p, r, miss, piece, nodes, weights)
+    H += edge_H
+    mass += edge_mass
+
+    has_boundary = boundary_mass > 1e-300
+    safe_mb = np.where(has_boundary, boundary_mass, 1.0)
+    centroid = np.where(has_boundary[:, None], p + first_moment / safe_mb[:, None], p)
+    gradient = np.column_stack(
+        [
+            first_moment / rr,
+            problem.sensing.prob_dz(z) * mass + problem.tan_theta * boundary_mass,
+        ]
+    )
+    informed = mass > 1e-12 * H_max
+    gain = np.where(informed, problem.gain / np.where(informed, mass, 1.0), 0.0)
+    return CoverageState(
+        H=H,
+        H_max=H_max,
+        mass=mass,
+        boundary_mass=boundary_mass,
+        boundary_centroid=centroid,
+        has_boundary=has_boundary,
+        gradient=gradient,
+        u_nominal=gain[:, None] * gradient,
+    )
+
+
+def _right_edge(
+    problem: CoverageProblem,
+    p: np.ndarray,
+    r: np.ndarray,
+    miss: np.ndarray,
+    piece: float,
+    nodes: np.ndarray,
+    weights: np.ndarray,
+) -> tuple[float, np.ndarray, float]:
+    """Contributions of the edge x = x_max: to H, to each m_i, and H_max = ∫_D φ."""
+    dom = problem.domain
+    dx = dom.x_max - p[:, 0]
+    touching = np.flatnonzero(np.abs(dx) < r)
+    half_chord = np.sqrt(r[touching] ** 2 - dx[touching] ** 2)
+    ends = np.concatenate([p[touching, 1] - half_chord, p[touching, 1] + half_chord])
+    n_split = max(1, int(np.ceil(dom.height / piece)))
+    ys = np.sort(
+        np.concatenate(
+            [np.linspace(dom.y_min, dom.y_max, n_split + 1), np.clip(ends, dom.y_min, dom.y_max)]
+        )
+    )
+    lo, hi = ys[:-1], ys[1:]
+    half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
+    y = mid[:, None] + half[:, None] * nodes
+    I_F = half * (problem.density.cum_x(np.full_like(y, dom.x_max), y) @ weights)
+    H_max = float(np.sum(I_F))
+    mass = np.zeros(len(p))
+    if len(touching) == 0:
+        return 0.0, mass, H_max
+    covered = (dx[touching] ** 2 + (mid[:, None] - p[touching, 1]) ** 2) < r[touching] ** 2
+    W, W_without = _exclusive_products(np.where(covered, miss[touching], 1.0))
+    mass[touching] = np.sum(covered * W_without * I_F[:, None], axis=0)
+    return float(np.sum((1.0 - W) * I_F)), mass, H_max
+
+
+def coverage_value(problem: CoverageProblem, positions: np.ndarray) -> float:
+    """H(x) alone."""
+    return evaluate(problem, positions).H
