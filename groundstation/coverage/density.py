@@ -30,6 +30,9 @@ class Uniform:
     def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return self.value_ * (x - self.domain.x_min) + 0.0 * y
 
+    def value_and_cum_x(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.value(x, y), self.cum_x(x, y)
+
     @property
     def length_scale(self) -> float:
         """Smallest length over which φ changes appreciably (sets the quadrature spacing)."""
@@ -56,25 +59,29 @@ class GaussianMixture:
         sy = np.sqrt(syy)
         object.__setattr__(self, "_factors", (b, s, sy))
 
-    def _components(self, x: np.ndarray, y: np.ndarray):
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.value_and_cum_x(x, y, cum=False)[0]
+
+    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.value_and_cum_x(x, y)[1]
+
+    def value_and_cum_x(
+        self, x: np.ndarray, y: np.ndarray, *, cum: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """φ and Φ together, sharing the per-component terms (the engine's hot path)."""
         b, s, sy = self._factors
+        shape = np.broadcast_shapes(np.shape(x), np.shape(y))
+        phi, Phi = np.zeros(shape), np.zeros(shape) if cum else np.zeros(0)
         for k in range(len(self.weights)):
             mx, my = self.means[k]
             dy = y - my
-            gy = (self.weights[k] * _INV_SQRT_2PI / sy[k]) * np.exp(-0.5 * (dy / sy[k]) ** 2)
-            yield gy, (x - mx - b[k] * dy) / s[k], s[k], (self.domain.x_min - mx - b[k] * dy) / s[k]
-
-    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
-        for gy, tx, s, _ in self._components(x, y):
-            out += gy * (_INV_SQRT_2PI / s) * np.exp(-0.5 * tx * tx)
-        return out
-
-    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        out = np.zeros(np.broadcast_shapes(np.shape(x), np.shape(y)))
-        for gy, tx, _, t0 in self._components(x, y):
-            out += gy * (ndtr(tx) - ndtr(t0))
-        return out
+            tx = (x - mx - b[k] * dy) / s[k]
+            ey = np.exp(-0.5 * (dy / sy[k]) ** 2)
+            phi += (self.weights[k] / (2.0 * np.pi * sy[k] * s[k])) * ey * np.exp(-0.5 * tx * tx)
+            if cum:
+                t0 = (self.domain.x_min - mx - b[k] * dy) / s[k]
+                Phi += (self.weights[k] * _INV_SQRT_2PI / sy[k]) * ey * (ndtr(tx) - ndtr(t0))
+        return phi, Phi
 
     @property
     def length_scale(self) -> float:
@@ -130,6 +137,9 @@ class Raster:
 
         lo, hi = row(r), row(r + 1)
         return lo + ty * (hi - lo)
+
+    def value_and_cum_x(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.value(x, y), self.cum_x(x, y)
 
     @property
     def length_scale(self) -> float:

@@ -167,41 +167,46 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
         ),
         axis=1,
     )
-    lo, hi = angles[:, :-1], angles[:, 1:]  # (N, M) pieces
+    # Pieces of arc between consecutive breakpoints, kept only where they have length and lie in
+    # the domain, flattened to one axis: `owner` is the circle each piece belongs to.
+    lo, hi = angles[:, :-1], angles[:, 1:]
     half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
+    mid_xy = p[:, None, :] + r[:, None, None] * np.stack([np.cos(mid), np.sin(mid)], -1)
+    owner, col = np.nonzero((hi > lo) & domain.contains(mid_xy))
+    half, mid, mid_xy = half[owner, col], mid[owner, col], mid_xy[owner, col]
+    rr = r[owner]
 
-    # Which pieces lie in the domain, and which neighbour disks contain each piece.
-    rr = r[:, None]
-    mid_xy = p[:, None, :] + rr[..., None] * np.stack([np.cos(mid), np.sin(mid)], -1)
-    in_domain = domain.contains(mid_xy)  # (N, M)
-    gap = mid_xy[:, :, None, :] - nb_p[:, None, :, :]
-    covered = np.sum(gap * gap, axis=-1) < nb_r[:, None, :] ** 2  # (N, M, K)
-    lower_index = nb < np.arange(n)[:, None]
-    covered = np.where(coincident[:, None, :], (coincident & lower_index)[:, None, :], covered)
-    factor = np.where(covered, miss_ext[nb][:, None, :], 1.0)
-    W, W_without = _exclusive_products(factor)  # (N, M), (N, M, K)
+    # Which neighbour disks contain each piece, and the products of their miss probabilities.
+    nb_o = nb[owner]  # (P, K)
+    gap = mid_xy[:, None, :] - nb_p[owner]
+    covered = np.sum(gap * gap, axis=-1) < nb_r[owner] ** 2
+    covered = np.where(coincident[owner], nb_o < owner[:, None], covered)
+    W, W_without = _exclusive_products(np.where(covered, miss_ext[nb_o], 1.0))  # (P,), (P, K)
 
     # Gauss-Legendre along every piece.
-    theta = mid[..., None] + half[..., None] * nodes  # (N, M, G)
+    theta = mid[:, None] + half[:, None] * nodes  # (P, G)
     cos_t, sin_t = np.cos(theta), np.sin(theta)
-    x = p[:, 0, None, None] + rr[..., None] * cos_t
-    y = p[:, 1, None, None] + rr[..., None] * sin_t
-    phi = density.value(x, y)
+    x = p[owner, 0, None] + rr[:, None] * cos_t
+    y = p[owner, 1, None] + rr[:, None] * sin_t
+    phi, Phi = density.value_and_cum_x(x, y)
     scale = half * rr  # ds = r dθ
     I_phi = scale * (phi @ weights)
-    I_F = scale * ((density.cum_x(x, y) * cos_t) @ weights)  # ∫ Φ dy, dy = r cos θ dθ
-    moments = np.stack([(phi * cos_t) @ weights, (phi * sin_t) @ weights], -1)
-    I_rel = (scale * rr)[..., None] * moments  # ∫ (q − p) φ ds
+    I_F = scale * ((Phi * cos_t) @ weights)  # ∫ Φ dy with dy = r cos θ dθ
+    I_rel = (scale * rr)[:, None] * np.stack([(phi * cos_t) @ weights, (phi * sin_t) @ weights], -1)
 
-    live = np.where(in_domain, W, 0.0)
-    boundary_mass = prob * np.sum(live * I_phi, axis=1)
-    first_moment = prob[:, None] * np.sum(live[..., None] * I_rel, axis=1)  # ∫(q − p)(…)φ ds
-    H = float(np.sum(prob * np.sum(live * I_F, axis=1)))
-    mass = np.sum(live * I_F, axis=1)
-    # Arcs of neighbour j inside disk i: weight −P_j W_{j∖i}.
-    inside_arcs = (in_domain[..., None] & covered) * W_without * I_F[..., None]  # (N, M, K)
-    to_neighbour = -prob[:, None] * np.sum(inside_arcs, axis=1)  # (N, K)
-    mass += np.bincount(nb[valid], weights=to_neighbour[valid], minlength=n)
+    def per_circle(values: np.ndarray) -> np.ndarray:
+        return np.bincount(owner, weights=values, minlength=n)
+
+    boundary_mass = prob * per_circle(W * I_phi)
+    first_moment = prob[:, None] * np.column_stack(  # ∫ (q − p)(P_N − P_N∖i) φ ds
+        [per_circle(W * I_rel[:, 0]), per_circle(W * I_rel[:, 1])]
+    )
+    own = W * I_F
+    H = float(np.sum(prob[owner] * own))
+    mass = per_circle(own)
+    # Arcs of neighbour j inside disk i add −P_j W_{j∖i} ∫ Φ dy to m_i.
+    inside = covered * W_without * (-prob[owner] * I_F)[:, None]  # (P, K)
+    mass += np.bincount(nb_o[covered], weights=inside[covered], minlength=n)
 
     edge_H, edge_mass, H_max = _right_edge(problem, p, r, miss, piece, nodes, weights)
     H += edge_H
@@ -212,7 +217,7 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     centroid = np.where(has_boundary[:, None], p + first_moment / safe_mb[:, None], p)
     gradient = np.column_stack(
         [
-            first_moment / rr,
+            first_moment / np.where(r > 0, r, 1.0)[:, None],
             problem.sensing.prob_dz(z) * mass + problem.tan_theta * boundary_mass,
         ]
     )
