@@ -46,10 +46,12 @@ TWO_PI = 2.0 * np.pi
 
 @dataclass(frozen=True)
 class Quadrature:
-    """Gauss-Legendre nodes per piece, and the longest piece relative to the density's scale."""
+    """Gauss-Legendre nodes per piece, and the longest piece: relative to the density's length
+    scale (φ varies along it) and in angle (the integrands carry cos θ and sin θ)."""
 
     nodes: int = 10
     piece_per_scale: float = 0.5
+    max_angle: float = np.pi / 4
 
 
 @cache
@@ -154,14 +156,17 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     cos_a = np.clip((d**2 + ri**2 - nb_r**2) / (2.0 * np.where(crossing, d * ri, 1.0)), -1.0, 1.0)
     beta, alpha = np.arctan2(delta[..., 1], delta[..., 0]), np.arccos(cos_a)
     circle_angles = np.where(crossing[..., None], np.stack([beta - alpha, beta + alpha], -1), 0.0)
-    n_split = max(1, int(np.ceil(TWO_PI * (r.max() if n else 0.0) / piece)))
+    n_split = max(
+        int(np.ceil(TWO_PI / quad.max_angle)),
+        int(np.ceil(TWO_PI * (r.max() if n else 0.0) / piece)),
+    )
     splits = np.broadcast_to(np.linspace(0.0, TWO_PI, n_split + 1), (n, n_split + 1))
     angles = np.sort(
         np.concatenate(
             [
                 splits,
                 _line_crossings(p, r, domain),
-                np.mod(circle_angles.reshape(n, -1), TWO_PI),
+                np.mod(circle_angles.reshape(n, 2 * nb.shape[1]), TWO_PI),
             ],
             axis=1,
         ),
@@ -194,8 +199,9 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     I_F = scale * ((Phi * cos_t) @ weights)  # ∫ Φ dy with dy = r cos θ dθ
     I_rel = (scale * rr)[:, None] * np.stack([(phi * cos_t) @ weights, (phi * sin_t) @ weights], -1)
 
-    def per_circle(values: np.ndarray) -> np.ndarray:
-        return np.bincount(owner, weights=values, minlength=n)
+    def per_circle(values: np.ndarray, index: np.ndarray = owner) -> np.ndarray:
+        # astype: bincount of an empty selection comes back as integers
+        return np.bincount(index, weights=values, minlength=n).astype(float)
 
     boundary_mass = prob * per_circle(W * I_phi)
     first_moment = prob[:, None] * np.column_stack(  # ∫ (q − p)(P_N − P_N∖i) φ ds
@@ -206,7 +212,7 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     mass = per_circle(own)
     # Arcs of neighbour j inside disk i add −P_j W_{j∖i} ∫ Φ dy to m_i.
     inside = covered * W_without * (-prob[owner] * I_F)[:, None]  # (P, K)
-    mass += np.bincount(nb_o[covered], weights=inside[covered], minlength=n)
+    mass += per_circle(inside[covered], nb_o[covered])
 
     edge_H, edge_mass, H_max = _right_edge(problem, p, r, miss, piece, nodes, weights)
     H += edge_H
