@@ -17,6 +17,7 @@ configurations.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import time
 from dataclasses import replace
@@ -41,7 +42,8 @@ def paper_problem(domain: Rect = PAPER, half_angle_deg: float = 30.0) -> Coverag
     sy = domain.height / 2.0
     density = GaussianMixture(
         domain,
-        np.array([[1.0 * sx, 0.0], [-1.0 * sx, 0.0]]) + [domain.x_min + domain.x_max, 0.0],
+        np.array([[1.0 * sx, 0.0], [-1.0 * sx, 0.0]])
+        + np.array([domain.x_min + domain.x_max, 0.0]),
         np.array([np.diag([0.3 * sx * sx, 0.3 * sy * sy])] * 2),
         np.array([0.5, 0.5]),
     )
@@ -138,7 +140,7 @@ def reference(problem: CoverageProblem, pos: np.ndarray) -> dict:
             u = np.array([np.cos(theta), np.sin(theta)])
             knots = [0.0, *_ray_breaks(problem, robots, i, theta), r]
             total = 0.0
-            for a, b in zip(knots[:-1], knots[1:], strict=True):
+            for a, b in itertools.pairwise(knots):
                 q_mid = p + 0.5 * (a + b) * u
                 if not problem.domain.contains(q_mid):
                     continue
@@ -150,10 +152,7 @@ def reference(problem: CoverageProblem, pos: np.ndarray) -> dict:
             return total
 
         knots = [0.0, *_circle_breaks(problem, robots, i), 2 * np.pi]
-        return sum(
-            integrate.quad(radial, a, b, **opts)[0]
-            for a, b in zip(knots[:-1], knots[1:], strict=True)
-        )
+        return sum(integrate.quad(radial, a, b, **opts)[0] for a, b in itertools.pairwise(knots))
 
     out = {"mass": np.zeros(n), "boundary_mass": np.zeros(n), "centroid": np.zeros((n, 2))}
     for i in range(n):
@@ -162,16 +161,16 @@ def reference(problem: CoverageProblem, pos: np.ndarray) -> dict:
         P_i = float(problem.sensing.prob(pos[i, 2]))
         knots = [0.0, *_circle_breaks(problem, pos, i), 2 * np.pi]
         moments = np.zeros(3)
-        for a, b in zip(knots[:-1], knots[1:], strict=True):
+        for a, b in itertools.pairwise(knots):
             q_mid = p + r * np.array([np.cos(0.5 * (a + b)), np.sin(0.5 * (a + b))])
             if not problem.domain.contains(q_mid):
                 continue
             w = P_i * _weight(problem, pos, q_mid, i)
-            for k, f in enumerate((lambda t: 1.0, np.cos, np.sin)):
+            for k, f in enumerate((np.ones_like, np.cos, np.sin)):
                 moments[k] += (
                     w
                     * integrate.quad(
-                        lambda t, f=f: (
+                        lambda t, f=f, p=p, r=r: (
                             f(t) * r * float(phi(*(p + r * np.array([np.cos(t), np.sin(t)]))))
                         ),
                         a,
@@ -321,7 +320,8 @@ def tune_dense_grid(target: float = 1e-3) -> tuple[float, int]:
 def run_speed(sizes: list[int], budget_s: float) -> None:
     h, n_arc = tune_dense_grid()
     print(
-        f"\nDense grid tuned to 1e-3 at N = 100: spacing {h:.4f} (r = 0.3), {n_arc} points per circle"
+        f"\nDense grid tuned to 1e-3 at N = 100: spacing {h:.4f} (r = 0.3),"
+        f" {n_arc} points per circle"
     )
     print("\n| N | neighbours | engine ms | dense grid ms | speed-up | grid error |")
     print("|---|---|---|---|---|---|")
@@ -329,8 +329,8 @@ def run_speed(sizes: list[int], budget_s: float) -> None:
         problem, pos = spread_configuration(n)
         s = evaluate(problem, pos)
         i, _ = pairs_within(pos[:, :2], problem.radius(pos[:, 2]))
-        t_engine = best_time(lambda: evaluate(problem, pos), budget_s)
-        t_grid = best_time(lambda: dense_grid_evaluate(problem, pos, h, n_arc), budget_s)
+        t_engine = best_time(lambda pb=problem, x=pos: evaluate(pb, x), budget_s)
+        t_grid = best_time(lambda pb=problem, x=pos: dense_grid_evaluate(pb, x, h, n_arc), budget_s)
         err = relative_errors(dense_grid_evaluate(problem, pos, h, n_arc), engine_dict(s))
         print(
             f"| {n} | {2 * len(i) / n:.1f} | {t_engine * 1e3:.2f} | {t_grid * 1e3:.1f} |"
