@@ -35,9 +35,13 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises ConfigError naming the field and the reason."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
+    except OSError as err:
+        raise ConfigError(str(path), f"cannot be read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), "not valid TOML (not UTF-8 text)") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(str(path), f"not valid TOML ({err})") from None
     return parse_scenario(data, path)
@@ -63,7 +67,13 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     gain = controller.number("gain", 1.0, gt=0.0)
     controller.finish()
     positions = _robots(root.raw("robots"), domain)
-    root.finish()
+    try:
+        root.finish()
+    except ConfigError as err:
+        # At the top level a table is a section; a misspelt section name is the likely cause.
+        if isinstance(data.get(err.field), dict):
+            raise ConfigError(err.field, "unknown section") from None
+        raise
     problem = CoverageProblem(
         domain=domain,
         density=density,
@@ -79,7 +89,9 @@ def _domain(t: Table) -> Rect:
     for axis in ("x", "y"):
         lo, hi = t.array(axis, (2,))
         if not lo < hi:
-            raise ConfigError(t.field(axis), f"must be [low, high] with low < high, got {[lo, hi]}")
+            raise ConfigError(
+                t.field(axis), f"must be [low, high] with low < high, got [{lo:g}, {hi:g}]"
+            )
         bounds += [float(lo), float(hi)]
     t.finish()
     return Rect(*bounds)
@@ -118,8 +130,15 @@ def _raster(path: Path, field: str) -> np.ndarray:
         values = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise ConfigError(field, f"file {str(path)!r} not found") from None
-    except ValueError as err:
+    except OSError as err:
+        raise ConfigError(
+            field, f"file {str(path)!r} cannot be read ({err.strerror or err})"
+        ) from None
+    except (ValueError, EOFError) as err:
         raise ConfigError(field, f"not a .npy array ({err})") from None
+    if not isinstance(values, np.ndarray):  # an .npz archive holds several arrays
+        values.close()
+        raise ConfigError(field, "must be a single array saved with numpy.save (.npy), not .npz")
     if values.ndim != 2 or min(values.shape) < 2:
         raise ConfigError(field, f"must be a 2-D grid of at least 2×2 values, not {values.shape}")
     if not (np.issubdtype(values.dtype, np.integer) or np.issubdtype(values.dtype, np.floating)):
