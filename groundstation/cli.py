@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 from collections.abc import Sequence
@@ -23,7 +24,10 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
         doc = (module.__doc__ or "").strip()
         command = sub.add_parser(
-            info.name.replace("_", "-"), help=doc.splitlines()[0] if doc else None, description=doc
+            info.name.replace("_", "-"),
+            help=doc.splitlines()[0] if doc else None,
+            description=doc,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         module.add_arguments(command)
         command.set_defaults(run=module.run)
@@ -46,6 +50,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as err:
         print(f"error: {_one_line(str(err))}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader (e.g. `| head`) has gone: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
     except OSError as err:
         where = f"{err.filename}: " if err.filename else ""
         print(f"error: {where}{_one_line(err.strerror or str(err))}", file=sys.stderr)

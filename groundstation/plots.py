@@ -90,7 +90,7 @@ def save_coverage_png(
     ax = fig.add_subplot()
     x0, x1, y0, y1 = extent
     image = ax.imshow(
-        density, origin="lower", extent=extent, cmap="viridis", interpolation="bilinear"
+        density, origin="lower", extent=extent, cmap="viridis", vmin=0.0, interpolation="bilinear"
     )
     fig.colorbar(image, ax=ax, shrink=0.7, pad=0.02, label="density φ")
     colors = robot_colors(positions.shape[1])

@@ -120,13 +120,12 @@ def simulate(
         if k == steps:
             break
         nxt = x + dt * u
-        bad = ~np.all(np.isfinite(nxt), axis=1) | ~(nxt[:, 2] > 0)
-        if np.any(bad):
-            i = int(np.flatnonzero(bad)[0])
-            stop_reason = (
-                f"at t = {t + dt:g} s robot {i} would reach {nxt[i].tolist()} (z must stay > 0);"
-                " the time step is too long"
-            )
+        finite = np.all(np.isfinite(nxt), axis=1)
+        bad = np.flatnonzero(~finite | ~(nxt[:, 2] > 0))
+        if len(bad):
+            i = int(bad[0])
+            where = f"z = {nxt[i, 2]:.4g} ≤ 0" if finite[i] else "a non-finite position"
+            stop_reason = f"at t = {t + dt:g} s robot {i} would reach {where}; the step is too long"
             break
         x = nxt
         state = evaluate(problem, x)

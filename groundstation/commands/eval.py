@@ -40,9 +40,22 @@ def report(positions: np.ndarray, state: CoverageState) -> dict:
     return {"H": state.H, "H_max": state.H_max, "robots": robots}
 
 
+def to_json(value: object, indent: str = "") -> str:
+    """Indented JSON that keeps arrays of numbers on one line ([x, y, z] stays readable).
+
+    NaN is refused (not JSON): the engine promises finite results.
+    """
+    inner = indent + "  "
+    if isinstance(value, dict) and value:
+        items = (f"{inner}{json.dumps(k)}: {to_json(v, inner)}" for k, v in value.items())
+        return "{\n" + ",\n".join(items) + f"\n{indent}}}"
+    if isinstance(value, list) and any(isinstance(v, dict | list) for v in value):
+        return "[\n" + ",\n".join(inner + to_json(v, inner) for v in value) + f"\n{indent}]"
+    return json.dumps(value, allow_nan=False)
+
+
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     state = evaluate(scenario.problem, scenario.positions)
-    # allow_nan=False: the engine promises finite results, and NaN is not JSON.
-    print(json.dumps(report(scenario.positions, state), indent=2, allow_nan=False))
+    print(to_json(report(scenario.positions, state)))
     return 0

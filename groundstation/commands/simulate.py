@@ -1,7 +1,7 @@
 """Simulate the controller offline (single integrator, eq. 9) and write CSV logs and figures.
 
-Writes OUT/trajectory.csv, OUT/metrics.csv, OUT/coverage.png (as the paper's Fig. 2) and
-OUT/metrics.png (as Fig. 3). Exit status 1 if the run stopped early (time step too long).
+Writes DIR/trajectory.csv, DIR/metrics.csv, DIR/coverage.png (as the paper's Fig. 2) and
+DIR/metrics.png (as Fig. 3). Exit status 1 if the run stopped early (time step too long).
 """
 
 from __future__ import annotations
