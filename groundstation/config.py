@@ -17,6 +17,7 @@ from .coverage.density import Density, GaussianMixture, Raster, Uniform
 from .coverage.domain import Rect
 from .coverage.engine import CoverageProblem
 from .coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
+from .mission_config import MissionConfig, parse_mission
 
 DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster")
 
@@ -29,6 +30,7 @@ class Scenario:
     problem: CoverageProblem
     half_angle_deg: float
     positions: np.ndarray  # (N, 3) domain units, file order = robot ids 0, 1, …
+    mission: MissionConfig | None = None  # [mission]: how `groundstation run` flies it
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -67,6 +69,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     gain = controller.number("gain", 1.0, gt=0.0)
     controller.finish()
     positions = _robots(root.raw("robots"), domain)
+    mission = parse_mission(root.table("mission"), positions) if root.has("mission") else None
     try:
         root.finish()
     except ConfigError as err:
@@ -81,7 +84,13 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         tan_theta=float(np.tan(np.radians(half_angle))),
         gain=gain,
     )
-    return Scenario(path=path, problem=problem, half_angle_deg=half_angle, positions=positions)
+    return Scenario(
+        path=path,
+        problem=problem,
+        half_angle_deg=half_angle,
+        positions=positions,
+        mission=mission,
+    )
 
 
 def _domain(t: Table) -> Rect:

@@ -1,0 +1,84 @@
+"""ArduCopter: GUIDED, takeoff inside GUIDED, health from PREARM and EKF_STATUS_REPORT."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from pymavlink import mavutil
+
+from ..fleet import VehicleState
+from .base import MAV, Autopilot, CommandSpec, LaunchStep, estimator_has_position, prearm_ok
+
+GUIDED, RTL, LAND, SMART_RTL = 4, 6, 9, 21
+#: Takeoff is complete within this fraction (or 0.2 m) of the target altitude.
+TAKEOFF_TOLERANCE = 0.05
+_MODE_NAMES = {number: name for name, number in mavutil.mode_mapping_acm.items()}
+
+
+def _set_mode(custom_mode: int) -> CommandSpec:
+    return MAV.MAV_CMD_DO_SET_MODE, (float(MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), custom_mode)
+
+
+class ArduPilot(Autopilot):
+    autopilot_id = MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+    name = "ardupilot"
+    # ArduCopter takes off only armed and in GUIDED (or LOITER/POSHOLD), and follows velocity
+    # setpoints once the takeoff has completed.
+    launch_steps = (LaunchStep.SET_OFFBOARD, LaunchStep.ARM, LaunchStep.TAKEOFF)
+
+    def mode_name(self, custom_mode: int) -> str:
+        return _MODE_NAMES.get(custom_mode, f"MODE_{custom_mode}")
+
+    def offboard_mode(self) -> CommandSpec:
+        return _set_mode(GUIDED)
+
+    def is_offboard(self, state: VehicleState) -> bool:
+        return state.custom_mode == GUIDED
+
+    def is_returning(self, state: VehicleState) -> bool:
+        return state.custom_mode in (LAND, RTL, SMART_RTL)
+
+    def land_mode(self) -> CommandSpec:
+        return _set_mode(LAND)
+
+    def rtl_mode(self) -> CommandSpec:
+        return _set_mode(RTL)
+
+    def takeoff(self, alt_m: float) -> CommandSpec:
+        # param7: altitude above home, metres (Copter's do_user_takeoff).
+        return MAV.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_m)
+
+    def takeoff_complete(self, state: VehicleState, alt_m: float) -> bool:
+        # Copter ignores velocity setpoints until its takeoff is complete, which it is once the
+        # altitude target is reached.
+        return state.armed and state.rel_alt_m >= alt_m - max(0.2, TAKEOFF_TOLERANCE * alt_m)
+
+    def health_problem(self, state: VehicleState) -> str | None:
+        # Real SITL sets PREARM at ~23 s but uses GPS only at ~41 s; a takeoff in between is
+        # refused and the copter disarms itself: wait for both (mavlink-notes.md).
+        if not prearm_ok(state):
+            return "pre-arm checks failing (SYS_STATUS PREARM bit)"
+        if not estimator_has_position(state.estimator_flags):
+            return "EKF has no absolute horizontal position (EKF_STATUS_REPORT)"
+        if not state.has_position:
+            return "no GLOBAL_POSITION_INT yet"
+        return None
+
+    def stream_rates(self, position_hz: float) -> Mapping[int, float]:
+        return {
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: position_hz,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0,
+            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+        }
+
+    def stream_groups(self) -> Mapping[int, int]:
+        # ArduPilot's stream groups (GCS_MAVLink ap_message lists).
+        return {
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: MAV.MAV_DATA_STREAM_POSITION,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: MAV.MAV_DATA_STREAM_EXTENDED_STATUS,
+            MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT: MAV.MAV_DATA_STREAM_EXTRA3,
+            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: MAV.MAV_DATA_STREAM_EXTRA3,
+            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: MAV.MAV_DATA_STREAM_EXTRA3,
+        }

@@ -1,0 +1,159 @@
+"""One control tick, sans-I/O: fleet snapshot -> coverage -> safety filter -> NED m/s setpoints.
+
+For the vehicles that take setpoints (``controlled``), by the age of their position:
+- fresh (≤ stale_after_s): in the computation and driven;
+- stale (≤ lost_after_s): in the computation (others keep clear of its last position) but held at
+  zero velocity; a setpoint is never computed from stale data;
+- lost (> lost_after_s, or no valid position): out of the computation, so the others re-cover
+  its area (the paper's redundancy); it is sent zero velocity, which is what it gets if its link
+  comes back, and it rejoins the computation with its first fresh position.
+Modes: HOLD (everyone zero), STAGE (fly to the scenario's start positions, filtered), COVER (eq. 9,
+filtered). Nothing non-finite leaves: such a row becomes zero velocity and is counted.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from .coverage.engine import CoverageProblem, evaluate
+from .fleet import FleetSnapshot
+from .frames import MissionFrame
+from .safety import SafetyConfig, SafetyFilter
+
+#: Staging: proportional gain toward the start position, 1/s (speed limits apply after it).
+STAGE_GAIN = 0.5
+#: A vehicle's z is floored here for the coverage evaluation (domain units; Assumption 1, z > 0).
+_Z_EVAL_FLOOR = 1e-3
+
+
+class Mode(enum.Enum):
+    HOLD = "hold"
+    STAGE = "stage"
+    COVER = "cover"
+
+
+class Health(enum.IntEnum):
+    FRESH = 0
+    STALE = 1
+    LOST = 2
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """Setpoints for ``sysids`` (the controlled vehicles) and what the tick saw."""
+
+    t: float
+    sysids: np.ndarray  # (M,)
+    vel_ned: np.ndarray  # (M, 3) m/s
+    u_domain: np.ndarray  # (M, 3) units/s (zero for held rows)
+    health: np.ndarray  # (M,) Health
+    pos_domain: np.ndarray  # (M, 3) NaN where lost
+    H: float  # of the vehicles in the computation (nan if none)
+    u_nominal_max: float  # max ‖u_nominal‖ over the driven vehicles (0 if none)
+    min_barrier: float  # min over the computation of h_ij (inf if alone)
+    active: int  # vehicles in the computation
+    newest_rx: float  # arrival time of the newest position used (for latency)
+    nonfinite: int
+
+
+class ControlLoop:
+    """The controller between fleet and link, with the safety filter kept across ticks."""
+
+    def __init__(
+        self,
+        problem: CoverageProblem,
+        safety: SafetyConfig,
+        frame: MissionFrame,
+        *,
+        period_s: float,
+        stale_after_s: float = 1.0,
+        lost_after_s: float = 3.0,
+    ) -> None:
+        self.problem = problem
+        self.safety = safety
+        self.frame = frame
+        self.filter = SafetyFilter(safety, problem.domain, period_s=period_s)
+        self.stale_after_s = stale_after_s
+        self.lost_after_s = lost_after_s
+        # Link-side limits in m/s, applied again after the filter as a last line of defence.
+        self.max_speed_m_s = safety.max_speed * frame.scale_m
+        self.max_climb_m_s = safety.max_climb * frame.scale_m
+        self.nonfinite_total = 0
+
+    def classify(self, snap: FleetSnapshot) -> np.ndarray:
+        age = snap.position_age_s
+        valid = np.all(np.isfinite(snap.pos_domain), axis=1)
+        health = np.where(age <= self.stale_after_s, Health.FRESH, Health.STALE)
+        return np.where(valid & (age <= self.lost_after_s), health, Health.LOST)
+
+    def tick(
+        self,
+        snap: FleetSnapshot,
+        mode: Mode,
+        targets: np.ndarray | None = None,
+    ) -> TickResult:
+        """Setpoints for every vehicle of ``snap``; ``targets`` (N, 3) are needed for STAGE."""
+        n = len(snap.sysids)
+        health = self.classify(snap)
+        inside = health != Health.LOST
+        fresh = health == Health.FRESH
+        pos = snap.pos_domain[inside]
+        pos_eval = pos.copy()
+        pos_eval[:, 2] = np.maximum(pos_eval[:, 2], _Z_EVAL_FLOOR)
+        H = np.nan
+        u_nom = np.zeros_like(pos)
+        if len(pos):
+            state = evaluate(self.problem, pos_eval)
+            H = state.H
+            if mode is Mode.COVER:
+                u_nom = state.u_nominal
+            elif mode is Mode.STAGE:
+                assert targets is not None
+                u_nom = STAGE_GAIN * (targets[inside] - pos)
+        driven = fresh[inside]
+        u_nom[~driven] = 0.0
+        u_nom_max = float(np.max(np.linalg.norm(u_nom[driven], axis=1), initial=0.0))
+        u = np.zeros((n, 3))
+        min_h = np.inf
+        if len(pos):
+            result = self.filter.filter(pos_eval, u_nom, self.problem.radius(pos_eval[:, 2]))
+            u_in = np.where(driven[:, None], result.u_safe, 0.0)
+            u[inside] = u_in
+            finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
+            min_h = float(finite_h.min()) if len(finite_h) else np.inf
+        if mode is Mode.HOLD:
+            u[:] = 0.0
+        vel = self._limit(self.frame.vel_ned_from_domain(u))
+        bad = ~np.all(np.isfinite(vel), axis=1)
+        vel[bad] = 0.0
+        u[bad] = 0.0
+        self.nonfinite_total += int(bad.sum())
+        used = snap.position_age_s[inside]
+        newest = float(snap.t - used.min()) if len(used) else np.nan
+        return TickResult(
+            t=snap.t,
+            sysids=snap.sysids,
+            vel_ned=vel,
+            u_domain=u,
+            health=health,
+            pos_domain=np.where(inside[:, None], snap.pos_domain, np.nan),
+            H=H,
+            u_nominal_max=u_nom_max,
+            min_barrier=min_h,
+            active=int(inside.sum()),
+            newest_rx=newest,
+            nonfinite=int(bad.sum()),
+        )
+
+    def _limit(self, vel_ned: np.ndarray) -> np.ndarray:
+        horizontal = np.linalg.norm(vel_ned[:, :2], axis=1)
+        scale = np.where(
+            horizontal > self.max_speed_m_s, self.max_speed_m_s / np.maximum(horizontal, 1e-12), 1.0
+        )
+        out = vel_ned.copy()
+        out[:, :2] *= scale[:, None]
+        out[:, 2] = np.clip(out[:, 2], -self.max_climb_m_s, self.max_climb_m_s)
+        return out
