@@ -1,0 +1,1 @@
+"""Shared, sans-I/O MAVLink pieces (codec) and the thin asyncio transports that feed them."""
