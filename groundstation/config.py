@@ -18,6 +18,8 @@ from .coverage.domain import Rect
 from .coverage.engine import CoverageProblem
 from .coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
 from .mission_config import MissionConfig, parse_mission
+from .safety.config import DEFAULTS as SAFETY_DEFAULTS
+from .safety.config import SafetyConfig, parse_safety
 
 DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster")
 
@@ -31,6 +33,7 @@ class Scenario:
     half_angle_deg: float
     positions: np.ndarray  # (N, 3) domain units, file order = robot ids 0, 1, …
     mission: MissionConfig | None = None  # [mission]: how `groundstation run` flies it
+    safety: SafetyConfig = SAFETY_DEFAULTS  # [safety]: the barrier filter's settings
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -70,6 +73,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     controller.finish()
     positions = _robots(root.raw("robots"), domain)
     mission = parse_mission(root.table("mission"), positions) if root.has("mission") else None
+    safety = parse_safety(root.table("safety"), domain)
     try:
         root.finish()
     except ConfigError as err:
@@ -90,6 +94,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         half_angle_deg=half_angle,
         positions=positions,
         mission=mission,
+        safety=safety,
     )
 
 

@@ -1,0 +1,283 @@
+"""The safety QP on OSQP with a fixed sparsity pattern: set up once, then update values and solve.
+
+Variables, robot-major: x = [u_x, u_y, u_z, σ] per robot (σ ≥ 0 is the robot's slack). Cost
+Σ_i ‖u_i − û_i‖² + c_i·σ_i + w·σ_i². Rows:
+  per robot (`box_rows` of them): σ_i in [0, 0] (slack off) or [0, ∞) (slack on); u_z in its
+    bounds; n_kᵀu_xy in its bounds for each face pair k of the speed polygon;
+  pair slots: n_sᵀu_ego + σ_ego ≥ b_s (eq. 13, one robot per row) or
+    n_sᵀ(u_ego − u_other) + σ_ego + σ_other ≥ b_s (eq. 12, two robots per row).
+A slot that carries no pair this tick is a placeholder: bounds (−∞, ∞) and its stored (nonzero)
+values, so the pattern never changes when the set of pairs does; only values and bounds are
+updated (`update(q, l, u, Ax)`). The pattern is built from COO triplets straight into CSC, so no
+explicit zero is dropped, and `_perm` maps our layout to OSQP's CSC data order.
+
+Eq. 13 interleaves the rows robot by robot with the same number of slots each: A and P are block
+diagonal with one 4-variable block per robot, so one OSQP problem is exactly N independent QPs.
+
+Accuracy. ADMM alone converges slowly to 1e-6; polishing (solving the KKT system on the active
+set guessed from the duals) makes the result exact. OSQP polishes all blocks at once and rejects
+the lot if one guess is wrong, which happens often with hundreds of blocks. So eq. 13 is polished
+block by block here (`_polish_blocks`, a 4×4 system per robot, verified: primal feasibility and
+multiplier signs to 1e-9, which is the KKT system of a strictly convex QP, hence the optimum).
+Blocks whose guess fails are re-solved with ten times tighter ADMM tolerances, warm-started, down
+to 1e-9; eq. 12 uses OSQP's own polishing with the same ladder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+VARS = 4  # u_x, u_y, u_z, σ
+SLACK_WEIGHT = 1.0  # w, keeps the problem strictly convex in σ
+_PLACEHOLDER = np.array([0.5, 0.5, 0.5, 1.0])  # any nonzero values: the row is unbounded
+EPS_LADDER = (1e-3, 1e-5, 1e-7, 1e-9)  # ADMM tolerances, tried in turn until verified
+KKT_TOL = 1e-9  # primal and dual-sign tolerance of a verified block polish
+SETTINGS = {
+    "eps_prim_inf": 1e-9,
+    "eps_dual_inf": 1e-9,
+    "polish_refine_iter": 5,
+    "max_iter": 20000,
+    "check_termination": 5,
+    "adaptive_rho_interval": 25,  # fixed, so runs are reproducible (0 would time the setup)
+    "warm_starting": True,
+    "verbose": False,
+}
+SOLVED = osqp.SolverStatus.OSQP_SOLVED
+SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """Result: OSQP status, x as (N, VARS) (None unless finite), each robot's worst row, and
+    which robots' x is the verified (polished) optimum."""
+
+    status: int
+    x: np.ndarray | None
+    robot_violation: np.ndarray  # (N,) worst bound violation of the robot's rows; inf if no x
+    polished: np.ndarray  # (N,) bool
+    iterations: int
+
+
+class SlotQP:
+    """One OSQP problem over `n` robots with `S` pair slots (see the module docstring).
+
+    slot_ego (S,): the robot of each slot; slot_other (S,) or None: the second robot (eq. 12).
+    With `interleave` (eq. 13) slot_ego must be sorted with the same count for every robot.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        polygon_normals: np.ndarray,
+        slot_ego: np.ndarray,
+        slot_other: np.ndarray | None,
+        *,
+        interleave: bool,
+    ) -> None:
+        self.n = n
+        self.slots = len(slot_ego)
+        self.box_rows = 2 + len(polygon_normals)
+        self.entries_per_slot = VARS if slot_other is None else 2 * VARS
+        self.interleave = interleave
+        robots = np.arange(n)
+        B = self.box_rows
+        if interleave:  # robot i's box rows, then its slots, contiguous
+            self.per_robot = B + self.slots // n
+            self.box_row = robots[:, None] * self.per_robot + np.arange(B)
+            rank = np.arange(self.slots) % (self.slots // n)
+            self.slot_row = slot_ego * self.per_robot + B + rank
+        else:
+            self.box_row = robots[:, None] * B + np.arange(B)
+            self.slot_row = n * B + np.arange(self.slots)
+        self.m = n * B + self.slots
+
+        rows, cols, vals = [], [], []
+
+        def add(r: np.ndarray, c: np.ndarray, v: np.ndarray | float) -> None:
+            rows.append(r)
+            cols.append(c)
+            vals.append(np.broadcast_to(v, r.shape).astype(float))
+
+        add(self.box_row[:, 0], VARS * robots + 3, 1.0)  # σ_i
+        add(self.box_row[:, 1], VARS * robots + 2, 1.0)  # u_z
+        for k, normal in enumerate(polygon_normals):
+            for axis in (0, 1):
+                if normal[axis] != 0.0:
+                    add(self.box_row[:, 2 + k], VARS * robots + axis, normal[axis])
+        self._slot_offset = sum(len(r) for r in rows)
+        owners = [slot_ego] if slot_other is None else [slot_ego, slot_other]
+        slot_r = np.repeat(self.slot_row, self.entries_per_slot)
+        slot_c = np.stack([VARS * o[:, None] + np.arange(VARS) for o in owners], axis=1)
+        self.placeholder = np.tile(
+            np.concatenate([_PLACEHOLDER, _PLACEHOLDER * [-1, -1, -1, 1]][: len(owners)]),
+            (self.slots, 1),
+        )
+        add(slot_r, slot_c.reshape(-1), self.placeholder.reshape(-1))
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        self._coo_values = np.concatenate(vals)
+        order = sp.csc_matrix(
+            (np.arange(1, len(r) + 1, dtype=float), (r, c)), shape=(self.m, VARS * n)
+        )
+        order.sort_indices()
+        self._perm = order.data.astype(np.intp) - 1
+        # OSQP wants a csc_matrix with 32-bit indices.
+        self._A = sp.csc_matrix(
+            (
+                self._coo_values[self._perm],
+                order.indices.astype(np.int32),
+                order.indptr.astype(np.int32),
+            ),
+            shape=order.shape,
+        )
+        # Row owners for the per-robot violation (a pair row of eq. 12 belongs to both robots).
+        self._owner = np.empty(self.m, dtype=np.intp)
+        self._owner[self.box_row] = robots[:, None]
+        self._owner[self.slot_row] = slot_ego
+        self._second = None if slot_other is None else (self.slot_row, slot_other)
+        if interleave:  # where each COO entry sits in its robot's dense (rows, VARS) block
+            owner = c // VARS
+            self._block_index = (owner, r - owner * self.per_robot, c % VARS)
+
+        self._p_diag = np.tile([2.0, 2.0, 2.0, 2.0 * SLACK_WEIGHT], n)
+        index = np.arange(VARS * n + 1, dtype=np.int32)
+        P = sp.csc_matrix((self._p_diag, index[:-1], index), shape=(VARS * n, VARS * n))
+        self._l = np.zeros(self.m)
+        self._u = np.zeros(self.m)
+        self._eps = EPS_LADDER[0]
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            np.zeros(VARS * n),
+            self._A,
+            self._l,
+            self._u,
+            eps_abs=self._eps,
+            eps_rel=self._eps,
+            polishing=not interleave,
+            **SETTINGS,
+        )
+
+    def solve(
+        self,
+        q: np.ndarray,
+        box_lo: np.ndarray,
+        box_hi: np.ndarray,
+        slot_lo: np.ndarray,
+        slot_values: np.ndarray,
+        needed: np.ndarray | None = None,
+    ) -> QPSolution:
+        """Update this tick's values and solve, warm-started from the last solution.
+
+        q: (n, VARS); box_lo, box_hi: (n, box_rows); slot_lo: (S,) (−inf for a placeholder);
+        slot_values: (S, entries_per_slot) coefficients in the layout of the constructor;
+        needed: (n,) bool, the robots whose result will be used (default all), for eq. 13's
+        block polish (the others are reported as not polished).
+        """
+        which = np.arange(self.n) if needed is None else np.flatnonzero(needed)
+        lo, hi = self._l, self._u
+        lo[self.box_row] = box_lo
+        hi[self.box_row] = box_hi
+        lo[self.slot_row] = slot_lo
+        hi[self.slot_row] = np.inf
+        values = self._coo_values
+        values[self._slot_offset :] = slot_values.reshape(-1)
+        self._A.data[:] = values[self._perm]
+        q = q.reshape(-1)
+        self._solver.update(q=q, l=lo, u=hi, Ax=self._A.data)
+
+        x = None
+        polished = np.zeros(self.n, dtype=bool)
+        iterations = 0
+        for eps in EPS_LADDER:
+            self._set_eps(eps)
+            res = self._solver.solve(raise_error=False)
+            status = int(res.info.status_val)
+            iterations += int(res.info.iter)
+            ok = status in (SOLVED, SOLVED_INACCURATE)
+            if not ok or res.x is None or not np.all(np.isfinite(res.x)):
+                x = None
+                break
+            x = res.x.reshape(self.n, VARS)
+            if self.interleave:
+                x_pol, ok = self._polish_blocks(q.reshape(self.n, VARS), x, res.y, which)
+                x = x.copy()
+                x[which[ok]] = x_pol[ok]
+                polished[:] = False
+                polished[which[ok]] = True
+                if ok.all():
+                    break
+            elif res.info.status_polish == 1:
+                polished[:] = True
+                break
+        self._set_eps(EPS_LADDER[0])
+        if x is None:
+            self._solver.warm_start(x=np.zeros(VARS * self.n), y=np.zeros(self.m))
+            return QPSolution(status, None, np.full(self.n, np.inf), polished, iterations)
+        return QPSolution(status, x, self._robot_violation(x), polished, iterations)
+
+    def _set_eps(self, eps: float) -> None:
+        if eps != self._eps:
+            self._solver.update_settings(eps_abs=eps, eps_rel=eps)
+            self._eps = eps
+
+    def _robot_violation(self, x: np.ndarray) -> np.ndarray:
+        ax = self._A @ x.reshape(-1)
+        row_violation = np.maximum(np.maximum(self._l - ax, ax - self._u), 0.0)
+        violation = np.zeros(self.n)
+        np.maximum.at(violation, self._owner, row_violation)
+        if self._second is not None:
+            rows, other = self._second
+            np.maximum.at(violation, other, row_violation[rows])
+        return violation
+
+    def _polish_blocks(
+        self, q: np.ndarray, x: np.ndarray, y: np.ndarray, which: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """For the robots `which`: solve the KKT system on the active set guessed from (x, y).
+
+        OSQP's rule guesses the active set: a row is at its lower bound if (Ax − l) < −y, at its
+        upper bound if (u − Ax) < y, and an equality row always. With P diagonal the KKT system
+        gives ν = −(A P⁻¹ Aᵀ)⁻¹ (b + A P⁻¹ q) and x = −P⁻¹ (q + Aᵀν). The result is verified:
+        every row within KKT_TOL, the active rows met, ν of the right sign. Returns (x, verified)
+        for the robots `which`.
+        """
+        R = self.per_robot
+        A = np.zeros((self.n, R, VARS))
+        A[self._block_index] = self._coo_values
+        A = A[which]
+        rows = which[:, None] * R + np.arange(R)
+        lo, hi, yb = self._l[rows], self._u[rows], y[rows]
+        xs, qs = x[which], q[which]
+        ax = (A @ xs[..., None])[..., 0]
+        equal = lo == hi
+        lower = equal | ((ax - lo) < -yb)
+        upper = ~lower & ((hi - ax) < yb)
+        active = lower | upper
+        fits = active.sum(axis=1) <= VARS
+        pick = np.argsort(~active, axis=1, kind="stable")[:, :VARS]  # active rows first
+        r = np.arange(len(which))[:, None]
+        chosen = active[r, pick]
+        Aa = A[r, pick] * chosen[..., None]
+        at_lower, at_upper = lower[r, pick] & chosen, upper[r, pick] & chosen
+        ba = np.where(at_lower, lo[r, pick], np.where(at_upper, hi[r, pick], 0.0))
+        p_inv = 1.0 / self._p_diag[:VARS]
+        Ap = Aa * p_inv
+        AaT = Aa.transpose(0, 2, 1)
+        G = Ap @ AaT + np.eye(VARS) * ~chosen[:, None, :]  # unused slots: ν = 0
+        rhs = -(ba + (Ap @ qs[..., None])[..., 0])
+        try:
+            nu = np.linalg.solve(G, rhs[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # dependent active rows somewhere: least squares for all
+            nu = (np.linalg.pinv(G) @ rhs[..., None])[..., 0]
+        xp = -(qs + (AaT @ nu[..., None])[..., 0]) * p_inv
+        axp = (A @ xp[..., None])[..., 0]
+        feasible = np.all((axp >= lo - KKT_TOL) & (axp <= hi + KKT_TOL), axis=1)
+        met = np.all(~chosen | (np.abs(axp[r, pick] - ba) <= KKT_TOL), axis=1)
+        free = equal[r, pick]
+        sign_ok = (free | ~at_lower | (nu <= KKT_TOL)) & (free | ~at_upper | (nu >= -KKT_TOL))
+        verified = fits & feasible & met & np.all(sign_ok, axis=1)
+        return xp, verified & np.all(np.isfinite(xp), axis=1)
