@@ -183,7 +183,7 @@ class Fleet:
             return None
         sysid = header.srcSystem
         vehicle = self.vehicles.get(sysid)
-        msg_id = msg.id
+        msg_id = msg.get_msgId()
         if vehicle is None:
             # A vehicle exists once it has sent a HEARTBEAT from a vehicle (not a GCS).
             if msg_id != MAV.MAVLINK_MSG_ID_HEARTBEAT or msg.type == MAV.MAV_TYPE_GCS:

@@ -7,6 +7,7 @@
 - ``states.csv``: per control tick and vehicle: t, sysid, robot, phase, mode, armed, health,
   x, y, z (domain units), rel_alt_m, link_age_s, battery_pct.
 - ``setpoints.csv``: per control tick and controlled vehicle: t, sysid, robot, health,
+  x, y, z (the position the controller used, domain units; empty when lost),
   ux, uy, uz (domain units/s), vn, ve, vd (m/s NED sent).
 - ``metrics.csv``: per tick: t, H, min_barrier, active, latency_ms, compute_ms, mode, phase.
 - ``events.log``: one line per event, ``t=SECONDS text``.
@@ -26,7 +27,8 @@ import numpy as np
 
 STATES_COLUMNS = ("t", "sysid", "robot", "phase", "mode", "armed", "health", "x", "y", "z",
                   "rel_alt_m", "link_age_s", "battery_pct")  # fmt: skip
-SETPOINT_COLUMNS = ("t", "sysid", "robot", "health", "ux", "uy", "uz", "vn", "ve", "vd")
+SETPOINT_COLUMNS = ("t", "sysid", "robot", "health", "x", "y", "z", "ux", "uy", "uz",
+                    "vn", "ve", "vd")  # fmt: skip
 METRICS_COLUMNS = ("t", "H", "min_barrier", "active", "latency_ms", "compute_ms", "mode", "phase")
 _STAMP = struct.Struct(">Q")
 
@@ -74,13 +76,14 @@ class LiveRecorder:
         sysids: np.ndarray,
         robots: list[int],
         health: np.ndarray,
+        pos: np.ndarray,
         u: np.ndarray,
         vel_ned: np.ndarray,
     ) -> None:
         ts = _f(t)
         self.setpoints.writerows(
-            (ts, int(s), r, int(h), *map(_f, uu), *map(_f, vv))
-            for s, r, h, uu, vv in zip(sysids, robots, health, u, vel_ned, strict=True)
+            (ts, int(s), r, int(h), *map(_f, p), *map(_f, uu), *map(_f, vv))
+            for s, r, h, p, uu, vv in zip(sysids, robots, health, pos, u, vel_ned, strict=True)
         )
 
     def metrics_row(

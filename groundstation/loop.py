@@ -7,14 +7,18 @@ For the vehicles that take setpoints (``controlled``), by the age of their posit
 - lost (> lost_after_s, or no valid position): out of the computation, so the others re-cover
   its area (the paper's redundancy); it is sent zero velocity, which is what it gets if its link
   comes back, and it rejoins the computation with its first fresh position.
-Modes: HOLD (everyone zero), STAGE (fly to the scenario's start positions, filtered), COVER (eq. 9,
-filtered). Nothing non-finite leaves: such a row becomes zero velocity and is counted.
+Modes: HOLD (zero nominal velocity), STAGE (fly to the scenario's start positions), COVER (eq. 9).
+Vehicles marked ``descend`` instead sink straight down toward ``z_land`` (a managed descent before
+LAND: the optimum nests vehicles above each other closer than d_safe horizontally, so letting the
+autopilots land from there would bring them within d_safe; descending under the filter spreads
+them first). Every mode goes through the safety filter, so even a hovering swarm is pushed apart
+if it is inside d_safe. Nothing non-finite leaves: such a row becomes zero velocity, counted.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,7 +56,7 @@ class TickResult:
     health: np.ndarray  # (M,) Health
     pos_domain: np.ndarray  # (M, 3) NaN where lost
     H: float  # of the vehicles in the computation (nan if none)
-    u_nominal_max: float  # max ‖u_nominal‖ over the driven vehicles (0 if none)
+    speed_max: float  # max ‖u‖ sent (after the filter) over the driven vehicles, units/s
     min_barrier: float  # min over the computation of h_ij (inf if alone)
     active: int  # vehicles in the computation
     newest_rx: float  # arrival time of the newest position used (for latency)
@@ -71,11 +75,17 @@ class ControlLoop:
         period_s: float,
         stale_after_s: float = 1.0,
         lost_after_s: float = 3.0,
+        margin_m: float = 0.0,
     ) -> None:
+        """``margin_m``: kept beyond d_safe. The filter's barrier assumes ẋ = u exactly; a real
+        multicopter follows a velocity command with a lag (first-order response, acceleration
+        limits) and is seen through telemetry that is up to a period old, so near the barrier
+        it overshoots by a few centimetres. The margin absorbs that."""
         self.problem = problem
         self.safety = safety
         self.frame = frame
-        self.filter = SafetyFilter(safety, problem.domain, period_s=period_s)
+        filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
+        self.filter = SafetyFilter(filter_config, problem.domain, period_s=period_s)
         self.stale_after_s = stale_after_s
         self.lost_after_s = lost_after_s
         # Link-side limits in m/s, applied again after the filter as a last line of defence.
@@ -94,8 +104,13 @@ class ControlLoop:
         snap: FleetSnapshot,
         mode: Mode,
         targets: np.ndarray | None = None,
+        descend: np.ndarray | None = None,
+        z_land: float = 0.0,
     ) -> TickResult:
-        """Setpoints for every vehicle of ``snap``; ``targets`` (N, 3) are needed for STAGE."""
+        """Setpoints for every vehicle of ``snap``.
+
+        targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land.
+        """
         n = len(snap.sysids)
         health = self.classify(snap)
         inside = health != Health.LOST
@@ -109,13 +124,16 @@ class ControlLoop:
             state = evaluate(self.problem, pos_eval)
             H = state.H
             if mode is Mode.COVER:
-                u_nom = state.u_nominal
+                u_nom = state.u_nominal.copy()
             elif mode is Mode.STAGE:
                 assert targets is not None
                 u_nom = STAGE_GAIN * (targets[inside] - pos)
+        if descend is not None and descend.any():
+            sink = descend[inside]
+            u_nom[sink] = 0.0
+            u_nom[sink, 2] = STAGE_GAIN * (z_land - pos[sink, 2])
         driven = fresh[inside]
         u_nom[~driven] = 0.0
-        u_nom_max = float(np.max(np.linalg.norm(u_nom[driven], axis=1), initial=0.0))
         u = np.zeros((n, 3))
         min_h = np.inf
         if len(pos):
@@ -124,8 +142,7 @@ class ControlLoop:
             u[inside] = u_in
             finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
             min_h = float(finite_h.min()) if len(finite_h) else np.inf
-        if mode is Mode.HOLD:
-            u[:] = 0.0
+        speed_max = float(np.max(np.linalg.norm(u[health == Health.FRESH], axis=1), initial=0.0))
         vel = self._limit(self.frame.vel_ned_from_domain(u))
         bad = ~np.all(np.isfinite(vel), axis=1)
         vel[bad] = 0.0
@@ -141,7 +158,7 @@ class ControlLoop:
             health=health,
             pos_domain=np.where(inside[:, None], snap.pos_domain, np.nan),
             H=H,
-            u_nominal_max=u_nom_max,
+            speed_max=speed_max,
             min_barrier=min_h,
             active=int(inside.sum()),
             newest_rx=newest,

@@ -11,13 +11,14 @@
     autostart = true               # false: wait for the operator's `start`
     on_failure = "continue"        # a vehicle that cannot launch: "continue" without it, or "abort"
     min_vehicles = 1               # fewer vehicles able to fly: abort
+    tracking_margin_m = 0.2        # the live filter keeps d_safe + this (vehicles lag commands)
     stale_after_s = 1.0            # telemetry older than this: the vehicle is held at zero velocity
     lost_after_s = 3.0             # older than this: out of the computation until it returns
     healthy_timeout_s = 120.0      # discovery -> healthy (real SITL needs ~45 s)
     arm_timeout_s = 20.0           # retries of a refused arm until this deadline
     takeoff_timeout_s = 60.0       # refused takeoffs are retried until this deadline
     stage_timeout_s = 60.0
-    converge_speed = 0.01          # converged: every |u_nominal| below this (domain units/s) ...
+    converge_speed = 0.01          # converged: every filtered |u| below this (domain units/s) ...
     converge_hold_s = 5.0          # ... for this long
     max_coverage_s = 600.0         # then land anyway
     end = "land"                   # after convergence: "land", "rtl" or "hover" (wait for operator)
@@ -51,6 +52,7 @@ class MissionConfig:
     autostart: bool
     on_failure: str
     min_vehicles: int
+    tracking_margin_m: float
     stale_after_s: float
     lost_after_s: float
     healthy_timeout_s: float
@@ -138,6 +140,7 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         autostart=table.boolean("autostart", True),
         on_failure=table.string("on_failure", "continue", choices=ON_FAILURE),
         min_vehicles=min_vehicles,
+        tracking_margin_m=table.number("tracking_margin_m", 0.2, ge=0.0),
         stale_after_s=stale,
         lost_after_s=lost,
         healthy_timeout_s=table.number("healthy_timeout_s", 120.0, gt=0.0),

@@ -124,7 +124,9 @@ class MissionService:
         """Fly the mission; returns the supervisor (its phase tells how it ended)."""
         self.clock = MissionClock(self.options.speedup)
         now = self.clock.now()
-        self.supervisor = Supervisor(self.config, self.scenario.positions, now)
+        self.supervisor = Supervisor(
+            self.config, self.scenario.positions, now, z_floor=self.safety.z_min
+        )
         self.loop = ControlLoop(
             self.scenario.problem,
             self.safety,
@@ -132,6 +134,7 @@ class MissionService:
             period_s=self.config.period_s,
             stale_after_s=self.config.stale_after_s,
             lost_after_s=self.config.lost_after_s,
+            margin_m=self.config.tracking_margin_m,
         )
         with LiveRecorder(self.options.out_dir, self.scenario.path) as recorder:
             self.recorder = recorder
@@ -195,7 +198,7 @@ class MissionService:
             if stats is None:
                 stats = self.link_stats[vehicle.sysid] = LinkStats()
             stats.received(now)
-            if msg.id == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
+            if msg.get_msgId() == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
                 self.sender.on_ack(msg, (header.srcSystem, header.srcComponent), now)
             if not known:
                 self.supervisor.discovered(vehicle, self._link_index.get(link.name), now)
@@ -251,7 +254,8 @@ class MissionService:
         snap = self.fleet.snapshot(now, flying)
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
-        tick = self.loop.tick(snap, mode, targets)
+        descend = sup.descend_mask(snap.sysids)
+        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), self._setpoint(int(sysid), vel, boot_ms))
@@ -297,7 +301,9 @@ class MissionService:
     ) -> None:
         rec, sup = self.recorder, self.supervisor
         robots = [sup.robot_of.get(int(s), -1) for s in tick.sysids]
-        rec.setpoint_rows(now, tick.sysids, robots, tick.health, tick.u_domain, tick.vel_ned)
+        rec.setpoint_rows(
+            now, tick.sysids, robots, tick.health, tick.pos_domain, tick.u_domain, tick.vel_ned
+        )
         ids = sorted(sup.lifecycles)
         if ids:
             snap = self.fleet.snapshot(now, ids)

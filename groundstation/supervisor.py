@@ -27,6 +27,12 @@ from .mission_config import MissionConfig
 
 #: Staging is complete when every vehicle is this close to its start (domain units).
 STAGE_TOLERANCE = 0.05
+#: A managed descent ends (and LAND is commanded) this close above its target (domain units).
+DESCENT_TOLERANCE = 0.03
+#: Above the altitude floor, the target of a managed descent (domain units).
+DESCENT_ABOVE_FLOOR = 0.05
+#: A managed descent that takes longer than this (mission s) ends with LAND where it is.
+DESCENT_TIMEOUT_S = 60.0
 
 
 class SwarmPhase(enum.Enum):
@@ -44,8 +50,14 @@ FINISHED = frozenset({SwarmPhase.DONE, SwarmPhase.ABORTED})
 class Supervisor:
     """Owns every vehicle's lifecycle and the swarm phase."""
 
-    def __init__(self, config: MissionConfig, start_positions: np.ndarray, now: float) -> None:
+    def __init__(
+        self, config: MissionConfig, start_positions: np.ndarray, now: float, z_floor: float
+    ) -> None:
+        """``z_floor``: the safety filter's altitude floor (domain units)."""
         self.config = config
+        self.z_land = z_floor + DESCENT_ABOVE_FLOOR
+        #: Vehicles in a managed descent before LAND (system id -> since when).
+        self.descending: dict[int, float] = {}
         self.start_positions = np.asarray(start_positions, dtype=float)
         self.lifecycles: dict[int, VehicleLifecycle] = {}
         self.robot_of: dict[int, int] = {}
@@ -176,7 +188,15 @@ class Supervisor:
             self.ended = True
 
     def observe(self, tick: TickResult, now: float, sender: CommandSender) -> None:
-        """Feed the tick's outcome back: staging complete, convergence."""
+        """Feed the tick's outcome back: descents done, staging complete, convergence."""
+        for sysid, pos in zip(tick.sysids.tolist(), tick.pos_domain, strict=True):
+            since = self.descending.get(sysid)
+            if since is None:
+                continue
+            low = pos[2] <= self.z_land + DESCENT_TOLERANCE
+            if low or now - since > DESCENT_TIMEOUT_S:
+                del self.descending[sysid]
+                self.lifecycles[sysid].land(now, sender)
         if self.paused:
             self._converged_since = None
             return
@@ -191,7 +211,7 @@ class Supervisor:
             if tick.active != self._active_seen:
                 self._active_seen = tick.active
                 self._converged_since = None  # the team changed: it must settle again
-            if tick.active and tick.u_nominal_max < self.config.converge_speed:
+            if tick.active and tick.speed_max < self.config.converge_speed:
                 if self._converged_since is None:
                     self._converged_since = now
                 elif now - self._converged_since >= self.config.converge_hold_s:
@@ -212,6 +232,9 @@ class Supervisor:
         if self.paused or self.phase not in (SwarmPhase.STAGING, SwarmPhase.COVERING):
             return Mode.HOLD
         return Mode.STAGE if self.phase is SwarmPhase.STAGING else Mode.COVER
+
+    def descend_mask(self, sysids: np.ndarray) -> np.ndarray:
+        return np.array([int(s) in self.descending for s in sysids], dtype=bool)
 
     def targets(self, sysids: np.ndarray) -> np.ndarray:
         return self.start_positions[[self.robot_of[int(s)] for s in sysids]].reshape(-1, 3)
@@ -246,7 +269,7 @@ class Supervisor:
             if len(args) != 1 or not args[0].isdigit() or int(args[0]) not in self.lifecycles:
                 return f"error: no vehicle {' '.join(args)!r}; known: {sorted(self.lifecycles)}"
             self.events.append(f"operator: land {args[0]}")
-            self.lifecycles[int(args[0])].land(now, sender)
+            self._land(int(args[0]), now, sender)
             return f"ok: landing {args[0]}"
         return "error: commands are start, pause, resume, land, land N, rtl, status"
 
@@ -256,21 +279,30 @@ class Supervisor:
         return f"{self.phase.value}{paused} " + ", ".join(parts)
 
     # -- internals ------------------------------------------------------------------------------
+    def _land(self, sysid: int, now: float, sender: CommandSender) -> None:
+        """A flying vehicle first descends under the filter; others land (or stay) at once."""
+        life = self.lifecycles[sysid]
+        if life.phase is Phase.AIRBORNE:
+            self.descending.setdefault(sysid, now)
+        else:
+            life.land(now, sender)
+
     def _end(self, now: float, sender: CommandSender, how: str | None = None) -> None:
         how = how or self.config.end
-        for life in self.lifecycles.values():
+        for sysid, life in self.lifecycles.items():
             if how == "rtl":
+                self.descending.pop(sysid, None)
                 life.rtl(now, sender)
             else:
-                life.land(now, sender)
+                self._land(sysid, now, sender)
         if self.phase not in FINISHED:
             self._enter(SwarmPhase.ENDING, now)
 
     def _abort(self, now: float, sender: CommandSender, reason: str) -> None:
         self.aborted_reason = reason
         self.events.append(f"mission ABORTED: {reason}")
-        for life in self.lifecycles.values():
-            life.land(now, sender)
+        for sysid in self.lifecycles:
+            self._land(sysid, now, sender)
         self._enter(SwarmPhase.ABORTED, now)
 
     def _enter(self, phase: SwarmPhase, now: float) -> None:

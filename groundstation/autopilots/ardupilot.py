@@ -12,7 +12,7 @@ from .base import MAV, Autopilot, CommandSpec, LaunchStep, estimator_has_positio
 GUIDED, RTL, LAND, SMART_RTL = 4, 6, 9, 21
 #: Takeoff is complete within this fraction (or 0.2 m) of the target altitude.
 TAKEOFF_TOLERANCE = 0.05
-_MODE_NAMES = {number: name for name, number in mavutil.mode_mapping_acm.items()}
+_MODE_NAMES: dict[int, str] = dict(mavutil.mode_mapping_acm)
 
 
 def _set_mode(custom_mode: int) -> CommandSpec:

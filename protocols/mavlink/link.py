@@ -71,7 +71,7 @@ class Endpoint:
 def gcs_heartbeat() -> MAVLinkMessage:
     """The ground station's HEARTBEAT: type GCS, autopilot INVALID, active."""
     return mavlink2.MAVLink_heartbeat_message(
-        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3
     )
 
 

@@ -1,0 +1,79 @@
+"""Fly the paper's experiment live: an embedded 5-vehicle sim_vehicle swarm and the service.
+
+Takeoff, staging, coverage to convergence and landing over real loopback MAVLink (TCP, free
+ports), with scenarios/paper-live.toml (10 m per domain unit). Writes the run folder and its
+figures, and prints where they are.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .simulate import _positive
+
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-live.toml"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out", type=Path, default=Path("runs/demo"), metavar="DIR", help="(default runs/demo)"
+    )
+    parser.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot")
+    parser.add_argument(
+        "--speedup",
+        type=_positive,
+        default=2.0,
+        metavar="X",
+        help="emulator and mission clocks against wall time (default 2)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
+    parser.add_argument("--no-table", action="store_true", help="no live table")
+    parser.add_argument("--scenario", type=Path, default=SCENARIO, help=argparse.SUPPRESS)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from protocols.mavlink.link import Endpoint
+    from sim_vehicle.config import SwarmConfig
+    from sim_vehicle.server import Swarm
+
+    from ..live import load_live, options, run_foreground
+    from ..live_plots import plot_run
+    from ..service import MissionService
+    from ..supervisor import SwarmPhase
+
+    scenario, mission, safety = load_live(args.scenario)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    swarm_config = SwarmConfig(
+        count=mission.count,
+        flavour=args.flavour,
+        origin=mission.origin,
+        tcp_base=0,
+        speedup=args.speedup,
+        seed=args.seed,
+    )
+
+    async def main():
+        async with Swarm(swarm_config) as swarm:
+            endpoints = [Endpoint("tcp", *swarm.endpoints(i).tcp) for i in range(mission.count)]
+            service = MissionService(
+                scenario, mission, safety, options(args.out, args.speedup, None),
+                endpoints=endpoints,
+            )  # fmt: skip
+            supervisor = await run_foreground(service, table=not args.no_table)
+            return service, supervisor
+
+    service, supervisor = asyncio.run(main())
+    for t, text in service.events:
+        if "converged" in text or "ABORTED" in text or "phase" in text:
+            print(f"t={t:6.1f} s  {text}")
+    if supervisor.phase is not SwarmPhase.DONE:
+        print(f"error: the mission ended {supervisor.phase.value}; see {args.out / 'events.log'}")
+        return 1
+    coverage_png, metrics_png = plot_run(args.out)
+    print(f"run folder: {args.out}")
+    print(f"figures: {coverage_png} {metrics_png}")
+    return 0

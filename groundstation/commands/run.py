@@ -1,0 +1,70 @@
+"""Fly a scenario's [mission] on real MAVLink links (vehicles, SITL or sim-vehicle).
+
+Writes the run folder (telemetry.tlog, states.csv, setpoints.csv, metrics.csv, events.log,
+scenario.toml) and shows a live table on a terminal. Operator commands, one per line on stdin or
+on the control socket (--control-port): start, pause, resume, land, rtl, land N, status.
+Ctrl-C lands everyone; a second Ctrl-C stops at once. Exit status 0 if the mission ended (done),
+1 if it was aborted.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .simulate import _positive
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", type=Path, metavar="MISSION.toml")
+    parser.add_argument(
+        "--out", type=Path, metavar="DIR", help="run folder (default runs/<scenario name>-live)"
+    )
+    parser.add_argument(
+        "--control-port",
+        type=int,
+        metavar="PORT",
+        help="operator commands over TCP on 127.0.0.1:PORT (0: any free port, printed)",
+    )
+    parser.add_argument("--no-table", action="store_true", help="no live table")
+    parser.add_argument(
+        "--speedup",
+        type=_positive,
+        default=1.0,
+        metavar="X",
+        help="mission clock rate against wall time: only for an emulator run with the same "
+        "--speedup (default 1)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from ..live import load_live, options, run_foreground
+    from ..service import MissionService
+    from ..supervisor import SwarmPhase
+
+    scenario, mission, safety = load_live(args.scenario)
+    out = args.out if args.out is not None else Path("runs") / f"{scenario.path.stem}-live"
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    service = MissionService(
+        scenario, mission, safety, options(out, args.speedup, args.control_port)
+    )
+
+    async def main():
+        if args.control_port is not None:
+            asyncio.get_running_loop().call_soon(_announce, service)
+        return await run_foreground(service, table=not args.no_table)
+
+    supervisor = asyncio.run(main())
+    for t, text in service.events[-5:]:
+        print(f"t={t:.1f} {text}")
+    print(f"{out}: {supervisor.phase.value}; events in {out / 'events.log'}")
+    return 0 if supervisor.phase is SwarmPhase.DONE else 1
+
+
+def _announce(service) -> None:
+    if service.control_address is not None:
+        host, port = service.control_address
+        print(f"operator commands: nc {host} {port}")

@@ -1,0 +1,79 @@
+"""Loading a live mission and running the service in the foreground (what `run` and `demo` share).
+
+Operator input: each line typed on a terminal (or sent to the control socket) is one command:
+``start``, ``pause``, ``resume``, ``land``, ``rtl``, ``land N``, ``status``. Ctrl-C once lands
+everyone and waits for them; a second Ctrl-C stops the service at once (vehicles then follow
+their own failsafes).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+from pathlib import Path
+
+from .config import Scenario, load_scenario
+from .configtable import ConfigError
+from .mission_config import MissionConfig
+from .safety import SafetyConfig
+from .service import MissionService, ServiceOptions
+from .supervisor import Supervisor
+
+
+def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
+    """The scenario with its [mission] and [safety]; ConfigError if there is no [mission]."""
+    scenario = load_scenario(path)
+    if scenario.mission is None:
+        raise ConfigError("mission", f"{path} has no [mission] section (needed to fly it)")
+    return scenario, scenario.mission, scenario.safety
+
+
+async def run_foreground(service: MissionService, *, table: bool) -> Supervisor:
+    """Run ``service`` with the live table and stdin commands when on a terminal."""
+    loop = asyncio.get_running_loop()
+    live = None
+    if table and sys.stdout.isatty():
+        from rich.live import Live
+
+        live = Live(auto_refresh=False)
+        live.start()
+        service.options.display = lambda renderable: live.update(renderable, refresh=True)
+    task = asyncio.create_task(service.run())
+    await service.started.wait()
+    interrupts = 0
+
+    def interrupt() -> None:
+        nonlocal interrupts
+        interrupts += 1
+        if interrupts == 1:
+            print("interrupt: landing everyone (Ctrl-C again to stop now)", file=sys.stderr)
+            service.operator("land")
+        else:
+            task.cancel()
+
+    with contextlib.suppress(NotImplementedError):
+        loop.add_signal_handler(signal.SIGINT, interrupt)
+    reading = sys.stdin is not None and sys.stdin.isatty()
+    if reading:
+        loop.add_reader(sys.stdin, lambda: _stdin_line(service))
+    try:
+        return await task
+    finally:
+        if reading:
+            loop.remove_reader(sys.stdin)
+        with contextlib.suppress(NotImplementedError):
+            loop.remove_signal_handler(signal.SIGINT)
+        if live is not None:
+            live.stop()
+
+
+def _stdin_line(service: MissionService) -> None:
+    line = sys.stdin.readline()
+    if line.strip():
+        print(service.operator(line), file=sys.stderr)
+
+
+def options(out: Path, speedup: float, control_port: int | None) -> ServiceOptions:
+    return ServiceOptions(out_dir=out, speedup=speedup, control_port=control_port)
