@@ -1,0 +1,218 @@
+"""What differs between autopilots, as one strategy class per flavour.
+
+The vehicle core (:mod:`sim_vehicle.vehicle`) never branches on the autopilot: it asks its
+:class:`Flavour` for mode numbers, heartbeat fields, parameter names and meanings, takeoff and
+setpoint rules, failsafe actions, estimator reports and status texts.
+"""
+
+from __future__ import annotations
+
+import enum
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from sim_vehicle.dynamics import Limits
+from sim_vehicle.params import ParamSpec, ParamStore
+
+MAV = mavlink2
+
+
+class ModeKind(enum.Enum):
+    """What a flight mode makes the emulated vehicle do."""
+
+    #: Pilot modes. There is no pilot, so in the air they hold position (centred sticks).
+    MANUAL = "manual"
+    HOLD = "hold"
+    #: Follows external setpoints: ArduPilot GUIDED, PX4 OFFBOARD.
+    GUIDED = "guided"
+    #: PX4 AUTO.TAKEOFF (ArduPilot takes off inside GUIDED).
+    TAKEOFF = "takeoff"
+    LAND = "land"
+    RTL = "rtl"
+    #: Mission modes; the emulator's mission is always empty, so they are refused.
+    MISSION = "mission"
+
+
+@dataclass(frozen=True)
+class ModeSpec:
+    name: str
+    custom_mode: int
+    kind: ModeKind
+    #: base_mode flags besides CUSTOM_MODE_ENABLED and SAFETY_ARMED.
+    base_flags: int
+    armable: bool = True
+    #: Arming (and entering it) needs an absolute position estimate.
+    needs_position: bool = False
+    #: ArduPilot: MAV_CMD_NAV_TAKEOFF is accepted in this mode.
+    user_takeoff: bool = False
+
+
+class FailsafeAction(enum.Enum):
+    NONE = "none"
+    HOLD = "hold"
+    LAND = "land"
+    RTL = "rtl"
+
+
+class SetpointLossAction(enum.Enum):
+    """What happens when external setpoints stop."""
+
+    #: Stop and hover, staying in the mode (ArduCopter GUIDED after GUID_TIMEOUT).
+    STOP = "stop"
+    #: Leave the mode for the hold mode (PX4 after COM_OF_LOSS_T).
+    LEAVE_MODE = "leave_mode"
+
+
+class Event(enum.Enum):
+    """Things a vehicle reports with STATUSTEXT."""
+
+    PREARM_FAILING = "prearm_failing"
+    EKF_USING_GPS = "ekf_using_gps"
+    ARMED = "armed"
+    DISARMED = "disarmed"
+    ARM_REFUSED = "arm_refused"
+    TAKEOFF_REFUSED = "takeoff_refused"
+    TAKEOFF_DONE = "takeoff_done"
+    LANDED = "landed"
+    MODE_REFUSED = "mode_refused"
+    SETPOINTS_LOST = "setpoints_lost"
+    GCS_LOST = "gcs_lost"
+    GCS_REGAINED = "gcs_regained"
+    BATTERY_LOW = "battery_low"
+    GPS_LOST = "gps_lost"
+    GPS_DEGRADED = "gps_degraded"
+    GPS_RESTORED = "gps_restored"
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Flavour parameters turned into the units and meanings the vehicle core works with."""
+
+    limits: Limits
+    takeoff_speed_m_s: float
+    #: Takeoff altitude when the command gives none (None: a takeoff must give one).
+    default_takeoff_alt_m: float | None
+    land_speed_m_s: float
+    land_speed_high_m_s: float
+    #: Below this height LAND descends at ``land_speed_m_s``, above at ``land_speed_high_m_s``.
+    land_slow_below_m: float
+    rtl_alt_m: float
+    setpoint_timeout_s: float
+    setpoint_loss: SetpointLossAction
+    gcs_timeout_s: float
+    gcs_action: FailsafeAction
+    #: Only heartbeats from this system id count as the GCS (None: any GCS heartbeat).
+    gcs_sysid: int | None
+    battery_capacity_mah: float
+    battery_low_fraction: float
+    battery_action: FailsafeAction
+    #: Disarm when armed on the ground this long without taking off (0: never).
+    disarm_preflight_s: float
+    #: Disarm this long after touching down (0: at once).
+    disarm_after_land_s: float
+
+
+@dataclass(frozen=True)
+class EstimatorState:
+    """Generic estimator condition, reported by each flavour in its own message."""
+
+    attitude: bool
+    horiz_abs: bool
+    const_pos_mode: bool
+    gps_glitch: bool
+    pos_variance: float
+
+
+class Flavour(ABC):
+    """One autopilot's conventions. Subclasses are stateless singletons."""
+
+    name: str
+    autopilot: int
+    #: Custom mode number encoding; subclasses fill the mode table.
+    modes: tuple[ModeSpec, ...]
+    boot_mode: str
+    hold_mode: str
+    land_mode: str
+    rtl_mode: str
+    #: PX4 switches to AUTO.TAKEOFF for a takeoff; ArduPilot stays in its mode (None).
+    takeoff_mode: str | None
+    #: Mode after a takeoff completes (None: stay in the current mode).
+    after_takeoff_mode: str | None
+    #: Setpoints that climb are honoured on the ground (PX4 OFFBOARD); ArduPilot ignores setpoints
+    #: until a takeoff has completed.
+    setpoints_on_ground: bool
+    #: Sent without being asked for (message id -> rate in Hz, simulated time).
+    default_streams: Mapping[int, float]
+    #: REQUEST_DATA_STREAM groups (stream id -> message ids); empty if unsupported.
+    data_stream_groups: Mapping[int, tuple[int, ...]]
+    #: The firmware waits for a client on its primary (TCP) port before it boots.
+    waits_for_client: bool
+    #: PARAM_VALUE carries integers bytewise (PX4) instead of cast to float (ArduPilot).
+    param_bytewise: bool
+    #: Parameter holding the system id (read-only in the emulator: it takes effect at reboot).
+    sysid_param: str
+    capabilities: int
+    flight_sw_version: int
+    estimator_msg_id: int
+    arm_refused_result: int
+    disarm_refused_result: int
+    takeoff_refused_result: int
+    mode_refused_result: int
+
+    def __init__(self) -> None:
+        self._by_name = {m.name: m for m in self.modes}
+        self._by_custom = {m.custom_mode: m for m in self.modes}
+
+    @classmethod
+    def param_names(cls) -> frozenset[str]:
+        return frozenset(spec.name for spec in cls.param_specs())
+
+    @classmethod
+    @abstractmethod
+    def param_specs(cls) -> tuple[ParamSpec, ...]: ...
+
+    @abstractmethod
+    def tuning(self, params: ParamStore) -> Tuning: ...
+
+    @abstractmethod
+    def gcs_failsafe_param(self, action: FailsafeAction) -> tuple[str, float]:
+        """The parameter assignment that selects ``action`` on GCS loss."""
+
+    @abstractmethod
+    def decode_mode_command(self, param1: float, param2: float, param3: float) -> ModeSpec | None:
+        """The mode a MAV_CMD_DO_SET_MODE asks for (None if unknown or malformed)."""
+
+    @abstractmethod
+    def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message: ...
+
+    @abstractmethod
+    def status_text(self, event: Event, detail: str = "") -> tuple[int, str]:
+        """Severity and text of the STATUSTEXT for ``event``."""
+
+    def mode(self, name: str) -> ModeSpec:
+        return self._by_name[name]
+
+    def mode_by_custom(self, custom_mode: int) -> ModeSpec | None:
+        return self._by_custom.get(custom_mode)
+
+    def decode_set_mode(self, base_mode: int, custom_mode: int) -> ModeSpec | None:
+        """The mode a SET_MODE message asks for."""
+        if not base_mode & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return None
+        return self.mode_by_custom(custom_mode)
+
+    def heartbeat(self, mode: ModeSpec, armed: bool, system_status: int) -> MAV.MAVLink_message:
+        base_mode = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mode.base_flags
+        if armed:
+            base_mode |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
+        return MAV.MAVLink_heartbeat_message(
+            type=MAV.MAV_TYPE_QUADROTOR,
+            autopilot=self.autopilot,
+            base_mode=base_mode,
+            custom_mode=mode.custom_mode,
+            system_status=system_status,
+            mavlink_version=3,
+        )

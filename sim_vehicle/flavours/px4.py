@@ -1,0 +1,275 @@
+"""PX4-like behaviour (modelled on PX4 v1.14/1.15 multicopter)."""
+
+from __future__ import annotations
+
+import math
+from types import MappingProxyType
+
+from sim_vehicle.dynamics import Limits
+from sim_vehicle.flavours.base import (
+    MAV,
+    EstimatorState,
+    Event,
+    FailsafeAction,
+    Flavour,
+    ModeKind,
+    ModeSpec,
+    SetpointLossAction,
+    Tuning,
+)
+from sim_vehicle.params import INT32, REAL32, ParamSpec, ParamStore
+
+# px4_custom_mode.h: custom_mode = main_mode << 16 | sub_mode << 24.
+MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = (
+    1, 2, 3, 4, 5, 6, 7,
+)  # fmt: skip
+SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
+
+
+def custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+# base_mode flags as PX4's get_mavlink_mode_state sets them.
+_MANUAL = MAV.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+_STAB = _MANUAL | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+_POS = _STAB | MAV.MAV_MODE_FLAG_GUIDED_ENABLED
+_AUTO = (
+    MAV.MAV_MODE_FLAG_AUTO_ENABLED
+    | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+    | MAV.MAV_MODE_FLAG_GUIDED_ENABLED
+)
+
+_DLL_ACTIONS = {
+    0: FailsafeAction.NONE,
+    1: FailsafeAction.HOLD,
+    2: FailsafeAction.RTL,
+    3: FailsafeAction.LAND,
+}
+_LOW_BAT_ACTIONS = {
+    0: FailsafeAction.NONE,
+    2: FailsafeAction.LAND,
+    3: FailsafeAction.RTL,
+}
+
+_PARAMS = (
+    ParamSpec("MAV_SYS_ID", 1, INT32, 1, 250),
+    # Offboard setpoint timeout (s).
+    ParamSpec("COM_OF_LOSS_T", 1.0, REAL32, 0.0, 60.0),
+    ParamSpec("COM_DL_LOSS_T", 10, INT32, 5, 300),
+    ParamSpec("NAV_DLL_ACT", 0, INT32, 0, 3),
+    # PX4 leaves the capacity unset (-1); the emulator needs one to count charge.
+    ParamSpec("BAT1_CAPACITY", 5000.0, REAL32, 1.0, 1_000_000.0),
+    ParamSpec("BAT_LOW_THR", 0.15, REAL32, 0.12, 0.5),
+    # PX4 ships with 0 (warn only); the emulator lands, so a battery fault is visible.
+    ParamSpec("COM_LOW_BAT_ACT", 2, INT32, 0, 3),
+    ParamSpec("MPC_XY_VEL_MAX", 12.0, REAL32, 0.0, 20.0),
+    ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, REAL32, 0.5, 8.0),
+    ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, REAL32, 0.5, 4.0),
+    ParamSpec("MPC_ACC_HOR", 3.0, REAL32, 2.0, 15.0),
+    ParamSpec("MPC_ACC_UP_MAX", 4.0, REAL32, 1.0, 15.0),
+    ParamSpec("MPC_TKO_SPEED", 1.5, REAL32, 1.0, 5.0),
+    ParamSpec("MIS_TAKEOFF_ALT", 2.5, REAL32, 0.0, 80.0),
+    ParamSpec("MPC_LAND_SPEED", 0.7, REAL32, 0.6, 4.0),
+    ParamSpec("MPC_LAND_ALT2", 5.0, REAL32, 0.0, 122.0),
+    ParamSpec("RTL_RETURN_ALT", 60.0, REAL32, 0.0, 150.0),
+    ParamSpec("COM_DISARM_PRFLT", 10.0, REAL32, -1.0, 20.0),
+    ParamSpec("COM_DISARM_LAND", 2.0, REAL32, -1.0, 20.0),
+)
+
+
+class PX4Flavour(Flavour):
+    name = "px4"
+    autopilot = MAV.MAV_AUTOPILOT_PX4
+    modes = (
+        ModeSpec("MANUAL", custom_mode(MAIN_MANUAL), ModeKind.MANUAL, _MANUAL),
+        ModeSpec("ALTCTL", custom_mode(MAIN_ALTCTL), ModeKind.MANUAL, _STAB),
+        ModeSpec("POSCTL", custom_mode(MAIN_POSCTL), ModeKind.MANUAL, _POS, needs_position=True),
+        ModeSpec(
+            "AUTO.TAKEOFF",
+            custom_mode(MAIN_AUTO, SUB_TAKEOFF),
+            ModeKind.TAKEOFF,
+            _AUTO,
+            needs_position=True,
+        ),
+        ModeSpec(
+            "AUTO.LOITER",
+            custom_mode(MAIN_AUTO, SUB_LOITER),
+            ModeKind.HOLD,
+            _AUTO,
+            needs_position=True,
+        ),
+        ModeSpec(
+            "AUTO.MISSION",
+            custom_mode(MAIN_AUTO, SUB_MISSION),
+            ModeKind.MISSION,
+            _AUTO,
+            needs_position=True,
+        ),
+        ModeSpec(
+            "AUTO.RTL",
+            custom_mode(MAIN_AUTO, SUB_RTL),
+            ModeKind.RTL,
+            _AUTO,
+            armable=False,
+            needs_position=True,
+        ),
+        ModeSpec(
+            "AUTO.LAND", custom_mode(MAIN_AUTO, SUB_LAND), ModeKind.LAND, _AUTO, armable=False
+        ),
+        ModeSpec("ACRO", custom_mode(MAIN_ACRO), ModeKind.MANUAL, _MANUAL),
+        ModeSpec(
+            "OFFBOARD", custom_mode(MAIN_OFFBOARD), ModeKind.GUIDED, _AUTO, needs_position=True
+        ),
+        ModeSpec("STABILIZED", custom_mode(MAIN_STABILIZED), ModeKind.MANUAL, _STAB),
+    )
+    boot_mode = "AUTO.LOITER"
+    hold_mode = "AUTO.LOITER"
+    land_mode = "AUTO.LAND"
+    rtl_mode = "AUTO.RTL"
+    takeoff_mode = "AUTO.TAKEOFF"
+    after_takeoff_mode = "AUTO.LOITER"
+    setpoints_on_ground = True
+    # MAVLINK_MODE_NORMAL defaults of PX4's mavlink module (Hz).
+    default_streams = MappingProxyType(
+        {
+            MAV.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            MAV.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+            MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.5,
+            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+            MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+            MAV.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+            MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
+            MAV.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+        }
+    )
+    data_stream_groups = MappingProxyType({})
+    waits_for_client = False
+    param_bytewise = True
+    sysid_param = "MAV_SYS_ID"
+    capabilities = (
+        MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    )
+    # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255).
+    flight_sw_version = (1 << 24) | (15 << 16) | 255
+    estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    arm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    disarm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    takeoff_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    mode_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
+
+    @classmethod
+    def param_specs(cls) -> tuple[ParamSpec, ...]:
+        return _PARAMS
+
+    def tuning(self, params: ParamStore) -> Tuning:
+        limits = Limits(
+            speed_xy_m_s=params["MPC_XY_VEL_MAX"],
+            speed_up_m_s=params["MPC_Z_VEL_MAX_UP"],
+            speed_down_m_s=params["MPC_Z_VEL_MAX_DN"],
+            accel_xy_m_s2=params["MPC_ACC_HOR"],
+            accel_z_m_s2=params["MPC_ACC_UP_MAX"],
+            velocity_tau_xy_s=0.5,
+        )
+        return Tuning(
+            limits=limits,
+            takeoff_speed_m_s=params["MPC_TKO_SPEED"],
+            default_takeoff_alt_m=params["MIS_TAKEOFF_ALT"],
+            land_speed_m_s=params["MPC_LAND_SPEED"],
+            land_speed_high_m_s=params["MPC_Z_VEL_MAX_DN"],
+            land_slow_below_m=params["MPC_LAND_ALT2"],
+            rtl_alt_m=params["RTL_RETURN_ALT"],
+            setpoint_timeout_s=params["COM_OF_LOSS_T"],
+            setpoint_loss=SetpointLossAction.LEAVE_MODE,
+            gcs_timeout_s=params["COM_DL_LOSS_T"],
+            gcs_action=_DLL_ACTIONS[int(params["NAV_DLL_ACT"])],
+            gcs_sysid=None,
+            battery_capacity_mah=params["BAT1_CAPACITY"],
+            battery_low_fraction=params["BAT_LOW_THR"],
+            battery_action=_LOW_BAT_ACTIONS.get(
+                int(params["COM_LOW_BAT_ACT"]), FailsafeAction.NONE
+            ),
+            disarm_preflight_s=max(0.0, params["COM_DISARM_PRFLT"]),
+            disarm_after_land_s=max(0.0, params["COM_DISARM_LAND"]),
+        )
+
+    def gcs_failsafe_param(self, action: FailsafeAction) -> tuple[str, float]:
+        value = {
+            FailsafeAction.NONE: 0,
+            FailsafeAction.HOLD: 1,
+            FailsafeAction.RTL: 2,
+            FailsafeAction.LAND: 3,
+        }
+        return "NAV_DLL_ACT", value[action]
+
+    def decode_mode_command(self, param1: float, param2: float, param3: float) -> ModeSpec | None:
+        # MAVSDK and QGC send param2 = main mode, param3 = sub mode (0 or NaN when unused).
+        if not (math.isfinite(param1) and math.isfinite(param2)):
+            return None
+        sub = param3 if math.isfinite(param3) else 0.0
+        if param2 != int(param2) or sub != int(sub) or not 0 <= param2 < 256 or not 0 <= sub < 256:
+            return None
+        return self.decode_set_mode(int(param1), custom_mode(int(param2), int(sub)))
+
+    def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message:
+        flags = 0
+        if state.attitude:
+            flags |= (
+                MAV.ESTIMATOR_ATTITUDE | MAV.ESTIMATOR_VELOCITY_VERT | MAV.ESTIMATOR_POS_VERT_ABS
+            )
+        if state.horiz_abs:
+            flags |= (
+                MAV.ESTIMATOR_VELOCITY_HORIZ
+                | MAV.ESTIMATOR_POS_HORIZ_REL
+                | MAV.ESTIMATOR_POS_HORIZ_ABS
+                | MAV.ESTIMATOR_PRED_POS_HORIZ_REL
+                | MAV.ESTIMATOR_PRED_POS_HORIZ_ABS
+            )
+        if state.const_pos_mode:
+            flags |= MAV.ESTIMATOR_CONST_POS_MODE
+        if state.gps_glitch:
+            flags |= MAV.ESTIMATOR_GPS_GLITCH
+        accuracy_m = 0.5 if state.horiz_abs and not state.gps_glitch else 5.0
+        return MAV.MAVLink_estimator_status_message(
+            time_usec=time_usec,
+            flags=flags,
+            vel_ratio=0.05,
+            pos_horiz_ratio=state.pos_variance,
+            pos_vert_ratio=0.05,
+            mag_ratio=0.05,
+            hagl_ratio=0.0,
+            tas_ratio=0.0,
+            pos_horiz_accuracy=accuracy_m,
+            pos_vert_accuracy=0.5,
+        )
+
+    def status_text(self, event: Event, detail: str = "") -> tuple[int, str]:
+        texts = {
+            Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, f"Preflight Fail: {detail}"),
+            Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF: GPS checks passed"),
+            Event.ARMED: (MAV.MAV_SEVERITY_INFO, "Armed by external command"),
+            Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarmed"),
+            Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Arming denied: {detail}"),
+            Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Takeoff denied: {detail}"),
+            Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
+            Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landing detected"),
+            Event.MODE_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Switching mode denied: {detail}"),
+            Event.SETPOINTS_LOST: (MAV.MAV_SEVERITY_WARNING, "Failsafe activated: offboard lost"),
+            Event.GCS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Connection to ground station lost"),
+            Event.GCS_REGAINED: (MAV.MAV_SEVERITY_INFO, "Data link regained"),
+            Event.BATTERY_LOW: (MAV.MAV_SEVERITY_WARNING, f"Low battery level! {detail}"),
+            Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Failsafe activated: no global position"),
+            Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_WARNING, "GNSS data fusion stopped"),
+            Event.GPS_RESTORED: (MAV.MAV_SEVERITY_INFO, "GNSS data fusion restored"),
+        }
+        return texts[event]

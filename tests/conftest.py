@@ -1,0 +1,25 @@
+"""Shared fixtures (generic): free local ports for peers that cannot bind port 0 themselves."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def free_udp_port() -> int:
+    """A UDP port that was free a moment ago (for clients that must be given a port number)."""
+    return _free_port(socket.SOCK_DGRAM)
+
+
+@pytest.fixture
+def free_tcp_port() -> int:
+    """A TCP port that was free a moment ago."""
+    return _free_port(socket.SOCK_STREAM)
