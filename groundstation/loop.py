@@ -57,7 +57,7 @@ class TickResult:
     pos_domain: np.ndarray  # (M, 3) NaN where lost
     H: float  # of the vehicles in the computation (nan if none)
     speed_max: float  # max ‖u‖ sent (after the filter) over the driven vehicles, units/s
-    min_barrier: float  # min over the computation of h_ij (inf if alone)
+    min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over the filter's pairs (inf if none)
     active: int  # vehicles in the computation
     newest_rx: float  # arrival time of the newest position used (for latency)
     nonfinite: int
@@ -86,6 +86,8 @@ class ControlLoop:
         self.frame = frame
         filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
         self.filter = SafetyFilter(filter_config, problem.domain, period_s=period_s)
+        # The filter's h is about the inflated distance; reported barriers are about d_safe.
+        self._h_offset = filter_config.d_safe**2 - safety.d_safe**2
         self.stale_after_s = stale_after_s
         self.lost_after_s = lost_after_s
         # Link-side limits in m/s, applied again after the filter as a last line of defence.
@@ -141,7 +143,7 @@ class ControlLoop:
             u_in = np.where(driven[:, None], result.u_safe, 0.0)
             u[inside] = u_in
             finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
-            min_h = float(finite_h.min()) if len(finite_h) else np.inf
+            min_h = float(finite_h.min()) + self._h_offset if len(finite_h) else np.inf
         speed_max = float(np.max(np.linalg.norm(u[health == Health.FRESH], axis=1), initial=0.0))
         vel = self._limit(self.frame.vel_ned_from_domain(u))
         bad = ~np.all(np.isfinite(vel), axis=1)

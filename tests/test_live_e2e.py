@@ -1,0 +1,380 @@
+"""End to end: the live service flies scenarios/paper-live.toml against the real emulator.
+
+Every test runs an emulated swarm (sim_vehicle.Swarm, TCP or UDP on free loopback ports) and the
+service in one event loop, both on clocks sped up by SPEEDUP: all rates and timeouts keep their
+meaning in mission seconds, and a flight of ~60 mission seconds takes a few wall seconds. The
+emulator's boot time is shortened to BOOT_S (real SITL needs ~45 s), the rest is as shipped.
+Safety is checked on the emulator's ground truth, not on what the service believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import socket
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from groundstation.frames import MissionFrame
+from groundstation.live import load_live
+from groundstation.mission import Phase
+from groundstation.safety import SafetyFilter
+from groundstation.service import MissionService, ServiceOptions
+from groundstation.simulate import FilteredVelocity, simulate
+from groundstation.supervisor import SwarmPhase
+from protocols.mavlink.link import Endpoint
+from sim_vehicle.config import SwarmConfig
+from sim_vehicle.faults import LinkFaults
+from sim_vehicle.server import Swarm
+
+pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
+log = logging.getLogger(__name__)
+MAV = mavlink2
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
+SPEEDUP = 8.0
+BOOT_S = 2.0
+WALL_TIMEOUT_S = 60.0
+
+
+@dataclass
+class Flight:
+    service: MissionService
+    swarm: Swarm
+    min_distance_m: float  # over every pair of airborne vehicles, on the emulator's truth
+    spoofed_seen: bool = False
+
+
+def offline_optimum(robots: list[int] | None = None) -> float:
+    """H at the end of `simulate` of the same scenario (with the same safety filter)."""
+    scenario, _, safety = load_live(SCENARIO)
+    start = scenario.positions if robots is None else scenario.positions[robots]
+    dt = 0.05
+    flt = SafetyFilter(safety, scenario.problem.domain, period_s=dt)
+
+    def velocity(x: np.ndarray, u: np.ndarray) -> FilteredVelocity:
+        return FilteredVelocity(flt.filter(x, u, scenario.problem.radius(x[:, 2])).u_safe)
+
+    result = simulate(scenario.problem, start, duration=60.0, dt=dt, velocity_filter=velocity)
+    return float(result.H[-1])
+
+
+@pytest.fixture(scope="module")
+def optimum() -> float:
+    return offline_optimum()
+
+
+async def _watch_distances(swarm: Swarm, frame: MissionFrame, out: list[float]) -> None:
+    while True:
+        truths = [swarm.truth(i) for i in range(swarm.count)]
+        up = [t for t in truths if t.alive and t.flying]
+        if len(up) >= 2:
+            pos = frame.enu_from_geodetic(
+                np.array([t.lat_deg for t in up]),
+                np.array([t.lon_deg for t in up]),
+                np.array([t.alt_amsl_m - t.home[2] for t in up]),
+            )
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+            out.append(float(d[np.triu_indices(len(up), 1)].min()))
+        await asyncio.sleep(0.005)
+
+
+async def fly(
+    tmp_path: Path,
+    *,
+    flavour: str = "ardupilot",
+    seed: int = 1,
+    mission_changes: dict | None = None,
+    swarm_changes: dict | None = None,
+    during: Callable[[Swarm, MissionService], Awaitable[None]] | None = None,
+    udp: bool = False,
+) -> Flight:
+    """Fly the mission once; returns when the service has ended (or fails the test on timeout)."""
+    log.info("emulator seed %d", seed)
+    scenario, mission, safety = load_live(SCENARIO)
+    mission = dataclasses.replace(mission, **(mission_changes or {}))
+    service_box: list[MissionService] = []
+    distances: list[float] = []
+    frame = MissionFrame(*mission.origin, mission.scale)
+
+    def options() -> ServiceOptions:
+        return ServiceOptions(out_dir=tmp_path / "run", speedup=SPEEDUP, control_port=0)
+
+    swarm_config = {"count": 5, "flavour": flavour, "tcp_base": 0, "speedup": SPEEDUP,
+                    "boot_time_s": BOOT_S, "seed": seed, "origin": mission.origin}  # fmt: skip
+    swarm_config.update(swarm_changes or {})
+
+    async def main() -> Flight:
+        if udp:
+            mission_udp = dataclasses.replace(mission, vehicles=(), discover="udpin:127.0.0.1:0")
+            service = MissionService(scenario, mission_udp, safety, options())
+            run = asyncio.create_task(service.run())
+            await asyncio.wait_for(service.started.wait(), 5)
+            port = service.links[0].local_address[1]
+            swarm_config.update(tcp_base=None, udp_out=("127.0.0.1", port))
+            swarm = Swarm(SwarmConfig(**swarm_config))
+            await swarm.start()
+        else:
+            swarm = Swarm(SwarmConfig(**swarm_config))
+            await swarm.start()
+            endpoints = [Endpoint("tcp", *swarm.endpoints(i).tcp) for i in range(5)]
+            service = MissionService(scenario, mission, safety, options(), endpoints=endpoints)
+            run = asyncio.create_task(service.run())
+            await asyncio.wait_for(service.started.wait(), 5)
+        service_box.append(service)
+        watcher = asyncio.create_task(_watch_distances(swarm, frame, distances))
+        extra = asyncio.create_task(during(swarm, service)) if during else None
+        try:
+            await asyncio.wait_for(asyncio.shield(run), WALL_TIMEOUT_S)
+            if extra is not None:
+                await asyncio.wait_for(extra, 5)
+        finally:
+            for task in (watcher, extra, run):
+                if task is not None and not task.done():
+                    task.cancel()
+            await swarm.stop()
+        return Flight(service, swarm, min(distances, default=np.inf))
+
+    return await main()
+
+
+async def mission_phase(service: MissionService, phase: SwarmPhase, timeout_s: float) -> float:
+    """Wait (polling the service's state each tick, no fixed sleep) until the swarm phase."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while service.supervisor.phase is not phase:
+        if loop.time() > deadline:
+            raise TimeoutError(f"phase {phase.value} not reached: {service.supervisor.status()}")
+        await asyncio.sleep(service.config.period_s / SPEEDUP)
+    return service.clock.now()
+
+
+def assert_all_landed(flight: Flight, expected: int = 5) -> None:
+    sup = flight.service.supervisor
+    landed = [s for s, life in sup.lifecycles.items() if life.phase is Phase.LANDED]
+    assert len(landed) == expected, sup.status()
+    for i in range(flight.swarm.count):
+        truth = flight.swarm.truth(i)
+        if truth.alive:
+            assert not truth.armed, f"vehicle {truth.sysid} still armed"
+            assert not truth.flying
+
+
+def final_coverage(service: MissionService) -> tuple[float, int]:
+    """H and active count at the convergence the supervisor reported."""
+    for _t, text in service.events:
+        if text.startswith("converged"):
+            H = float(text.split("H = ")[1].split()[0])
+            active = int(text.split("with ")[1].split()[0])
+            return H, active
+    raise AssertionError("never converged: " + "; ".join(t for _, t in service.events[-8:]))
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+async def test_paper_mission_converges_safely_and_lands(
+    tmp_path: Path, flavour: str, optimum: float
+) -> None:
+    flight = await fly(tmp_path, flavour=flavour)
+    sup = flight.service.supervisor
+    assert sup.phase is SwarmPhase.DONE, sup.status()
+    H, active = final_coverage(flight.service)
+    assert active == 5
+    assert abs(H - optimum) <= 0.02 * optimum, (H, optimum)
+    d_safe_m = flight.service.safety.d_safe * flight.service.config.scale
+    assert flight.min_distance_m >= d_safe_m, flight.min_distance_m
+    assert_all_landed(flight)
+    assert flight.service.loop.nonfinite_total == 0
+    run = tmp_path / "run"
+    for name in ("telemetry.tlog", "states.csv", "setpoints.csv", "metrics.csv", "events.log"):
+        assert (run / name).stat().st_size > 0, name
+
+
+async def coverage_time(service: MissionService, seconds: float) -> float:
+    """Wait until coverage has run ``seconds`` of mission time; returns the mission time."""
+    started = await mission_phase(service, SwarmPhase.COVERING, WALL_TIMEOUT_S)
+    while service.clock.now() < started + seconds:
+        await asyncio.sleep(service.config.period_s / SPEEDUP)
+    return service.clock.now()
+
+
+def event_time(service: MissionService, text: str) -> float:
+    times = [t for t, e in service.events if text in e]
+    assert times, f"no event {text!r}"
+    return times[0]
+
+
+async def test_killed_vehicle_is_excluded_and_the_rest_recover(tmp_path: Path) -> None:
+    killed: list[float] = []
+
+    async def kill_during_coverage(swarm: Swarm, service: MissionService) -> None:
+        await coverage_time(service, 3.0)
+        swarm.kill(0)  # system id 1, robot 0
+        killed.append(service.clock.now())
+
+    flight = await fly(tmp_path, during=kill_during_coverage)
+    service = flight.service
+    (t_kill,) = killed
+    stale = event_time(service, "vehicle 1 telemetry stale") - t_kill
+    lost = event_time(service, "vehicle 1 telemetry lost") - t_kill
+    log.info("kill detected: stale after %.2f s, excluded after %.2f s", stale, lost)
+    assert stale <= 3.0
+    assert lost <= service.config.lost_after_s + 2 * service.config.period_s
+    H, active = final_coverage(service)
+    four = offline_optimum([1, 2, 3, 4])
+    log.info("four vehicles: H = %.6f, offline optimum %.6f", H, four)
+    assert active == 4
+    assert H >= 0.9 * four
+    assert service.supervisor.phase is SwarmPhase.DONE
+    assert flight.min_distance_m >= service.safety.d_safe * service.config.scale
+    assert_all_landed(flight, expected=4)
+
+
+async def test_mission_completes_safely_with_loss_and_latency(tmp_path: Path) -> None:
+    seed = 7
+    faults = LinkFaults(loss=0.10, latency_s=0.05)
+    flight = await fly(tmp_path, seed=seed, swarm_changes={"faults": faults})
+    service = flight.service
+    assert service.supervisor.phase is SwarmPhase.DONE, service.supervisor.status()
+    assert flight.min_distance_m >= service.safety.d_safe * service.config.scale
+    drops = sum(flight.swarm.counters(i)["injected_drops"]["downlink"] for i in range(5))
+    assert drops > 100  # the loss really happened
+    assert service.counters().seq_lost > 100  # and the service saw it as sequence gaps
+    assert_all_landed(flight)
+
+
+def _spoof_frames(sysid: int, frame: MissionFrame, xyz_domain: tuple[float, float, float]):
+    """HEARTBEAT + GLOBAL_POSITION_INT of a fake vehicle claiming ``sysid``, packed by pymavlink."""
+    mav = MAV.MAVLink(None, sysid, 1)
+    lat, lon = frame.geodetic_from_enu(frame.enu_from_domain(np.array(xyz_domain)))
+    z_mm = int(xyz_domain[2] * frame.scale_m * 1000)
+    heartbeat = MAV.MAVLink_heartbeat_message(2, 3, 217, 4, 4, 3)
+    position = MAV.MAVLink_global_position_int_message(
+        0, int(lat[0] * 1e7), int(lon[0] * 1e7), 584000 + z_mm, z_mm, 0, 0, 0, 0
+    )
+    return [heartbeat.pack(mav), position.pack(mav)]
+
+
+async def test_duplicate_system_id_from_another_address_is_ignored(tmp_path: Path) -> None:
+    fake = (1.5, 0.9, 2.5)  # domain units: a corner, well away from vehicle 3
+    merged: list[bool] = []
+
+    async def spoof(_swarm: Swarm, service: MissionService) -> None:
+        await coverage_time(service, 2.0)
+        target = service.links[0].local_address
+        frame = service.frame
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        try:
+            until = service.clock.now() + 3.0
+            while service.clock.now() < until:
+                for data in _spoof_frames(3, frame, fake):
+                    sock.sendto(data, target)
+                await asyncio.sleep(service.config.period_s / SPEEDUP)
+                snap = service.fleet.snapshot(service.clock.now(), [3])
+                merged.append(bool(np.linalg.norm(snap.pos_domain[0] - fake) < 0.5))
+        finally:
+            sock.close()
+
+    flight = await fly(tmp_path, udp=True, during=spoof)
+    service = flight.service
+    assert merged
+    assert not any(merged), "the spoofed position reached vehicle 3's state"
+    assert any("duplicate system id 3/1" in e for _, e in service.events)
+    assert service.router.duplicates >= 20
+    assert "duplicate system id 3/1" in (tmp_path / "run" / "events.log").read_text()
+    assert service.supervisor.phase is SwarmPhase.DONE
+    assert_all_landed(flight)
+
+
+async def test_malformed_traffic_changes_only_counters(tmp_path: Path) -> None:
+    seed = 11
+    log.info("malformed traffic seed %d", seed)
+    rng = np.random.default_rng(seed)
+    before: dict[str, int] = {}
+
+    async def garbage(_swarm: Swarm, service: MissionService) -> None:
+        await coverage_time(service, 2.0)
+        target = service.links[0].local_address
+        before.update(service.counters().as_dict())
+        mav = MAV.MAVLink(None, 3, 1)
+        good = MAV.MAVLink_global_position_int_message(0, 1, 2, 3, 4, 0, 0, 0, 0).pack(mav)
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        gcs = MAV.MAVLink(None, 200, 1)
+        datagrams = [
+            rng.integers(0, 256, 300, dtype=np.uint8).tobytes(),  # noise
+            good[: len(good) // 2],  # truncated
+            bytes(bad_crc),  # damaged
+            bytes([0xFD]) * 64,  # fake start markers
+            # a well-formed ground station on sysid 200: ignored, never a vehicle
+            MAV.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs),
+        ]
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        try:
+            for _ in range(20):
+                for data in datagrams:
+                    sock.sendto(data, target)
+                await asyncio.sleep(service.config.period_s / SPEEDUP)
+        finally:
+            sock.close()
+
+    flight = await fly(tmp_path, udp=True, during=garbage)
+    service = flight.service
+    after = service.counters().as_dict()
+    assert after["bad_crc"] > before["bad_crc"]
+    assert after["truncated"] > before["truncated"]
+    assert after["garbage_bytes"] > before["garbage_bytes"]
+    assert sorted(service.fleet.vehicles) == [1, 2, 3, 4, 5]
+    sent_to = {int(line.split(",")[1]) for line in
+               (tmp_path / "run" / "setpoints.csv").read_text().splitlines()[1:]}  # fmt: skip
+    assert sent_to == {1, 2, 3, 4, 5}
+    assert service.supervisor.phase is SwarmPhase.DONE
+    assert flight.min_distance_m >= service.safety.d_safe * service.config.scale
+    assert_all_landed(flight)
+
+
+def _refuse_to_arm(swarm: Swarm, index: int) -> None:
+    """Make one emulated vehicle refuse every arm request (a hardware safety switch, say)."""
+    vehicle = swarm.vehicle(index)
+
+    def refuse(_now: float, *, force: bool = False) -> int:
+        del force
+        return vehicle.flavour.arm_refused_result
+
+    vehicle.arm = refuse
+
+
+@pytest.mark.parametrize("on_failure", ["continue", "abort"])
+async def test_vehicle_refusing_to_arm(tmp_path: Path, on_failure: str) -> None:
+    async def refuse(swarm: Swarm, _service: MissionService) -> None:
+        _refuse_to_arm(swarm, 1)  # system id 2
+
+    flight = await fly(
+        tmp_path,
+        mission_changes={"on_failure": on_failure, "arm_timeout_s": 6.0},
+        during=refuse,
+    )
+    service = flight.service
+    sup = service.supervisor
+    failure = sup.lifecycles[2].failure
+    assert failure is not None
+    assert failure.startswith("arm refused")
+    assert "MAV_CMD_COMPONENT_ARM_DISARM -> FAILED" in failure
+    assert any(e.startswith("vehicle 2 FAILED: arm refused") for _, e in service.events)
+    if on_failure == "continue":
+        assert sup.phase is SwarmPhase.DONE
+        _, active = final_coverage(service)
+        assert active == 4
+        assert_all_landed(flight, expected=4)
+    else:
+        assert sup.phase is SwarmPhase.ABORTED
+        assert "vehicle 2" in (sup.aborted_reason or "")
+        for i in range(5):
+            assert not flight.swarm.truth(i).flying
+            assert not flight.swarm.truth(i).armed
