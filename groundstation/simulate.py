@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .coverage.engine import CoverageProblem, CoverageState, evaluate
+from .safety import SafetyFilter
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,22 @@ def step_count(duration: float, dt: float) -> int:
 
 def _unfiltered(_positions: np.ndarray, u_nominal: np.ndarray) -> FilteredVelocity:
     return FilteredVelocity(u_nominal)
+
+
+MIN_BARRIER = "min_barrier"
+
+
+def barrier_filter(safety_filter: SafetyFilter, problem: CoverageProblem) -> VelocityFilter:
+    """The safety filter of Sec. IV as the hook: u_safe, and each robot's h_i^min = min_j h_ij
+    (units²) as the swarm metric `min_barrier_<id>`, one column per robot of metrics.csv (inf
+    while the robot has no neighbour)."""
+
+    def apply(positions: np.ndarray, u_nominal: np.ndarray) -> FilteredVelocity:
+        result = safety_filter.filter(positions, u_nominal, problem.radius(positions[:, 2]))
+        metrics = {f"{MIN_BARRIER}_{i}": float(h) for i, h in enumerate(result.min_barrier)}
+        return FilteredVelocity(result.u_safe, metrics=metrics)
+
+    return apply
 
 
 def simulate(

@@ -23,6 +23,9 @@ ROBOT_KEYS = [
     "boundary_centroid",
     "gradient",
     "u_nominal",
+    "u_safe",
+    "min_barrier",
+    "filter",
 ]
 
 

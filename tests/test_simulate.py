@@ -184,6 +184,7 @@ def test_too_long_a_step_stops_the_run_and_keeps_the_files(
         "[domain]\nx = [0.0, 1.0]\ny = [0.0, 1.0]\n"
         '[density]\nkind = "uniform"\n'
         "[sensing]\nhalf_angle_deg = 30.0\n"
+        '[safety]\nmode = "off"\n'  # the altitude floor would stop the descent
         "[[robots]]\nposition = [0.5, 0.5, 3.0]\n"
     )
     out = tmp_path / "run"

@@ -2,7 +2,9 @@
 
 Output: {"H", "H_max", "robots": [{"id", "position", "mass", "boundary_mass",
 "boundary_centroid" (null where the disk has no boundary inside the domain), "gradient",
-"u_nominal"}]}, robots in the file's order.
+"u_nominal", "u_safe", "min_barrier", "filter"}]}, robots in the file's order. The last three are
+the [safety] filter's: its velocity, h_i^min = min_j h_ij (null when the robot has no neighbour)
+and "inactive" | "active" | "infeasible" (one tick, no sampling period).
 """
 
 from __future__ import annotations
@@ -15,13 +17,14 @@ import numpy as np
 
 from ..config import load_scenario
 from ..coverage.engine import CoverageState, evaluate
+from ..safety import FilterResult, SafetyFilter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", type=Path, metavar="SCENARIO.toml")
 
 
-def report(positions: np.ndarray, state: CoverageState) -> dict:
+def report(positions: np.ndarray, state: CoverageState, safety: FilterResult | None = None) -> dict:
     """The JSON document of one evaluation; later fields are added, these keep their names."""
     robots = [
         {
@@ -37,6 +40,12 @@ def report(positions: np.ndarray, state: CoverageState) -> dict:
         }
         for i in range(len(positions))
     ]
+    if safety is not None:
+        for i, robot in enumerate(robots):
+            h = float(safety.min_barrier[i])
+            robot["u_safe"] = safety.u_safe[i].tolist()
+            robot["min_barrier"] = h if np.isfinite(h) else None
+            robot["filter"] = str(safety.status[i])
     return {"H": state.H, "H_max": state.H_max, "robots": robots}
 
 
@@ -56,6 +65,10 @@ def to_json(value: object, indent: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    state = evaluate(scenario.problem, scenario.positions)
-    print(to_json(report(scenario.positions, state)))
+    problem, positions = scenario.problem, scenario.positions
+    state = evaluate(problem, positions)
+    safety = SafetyFilter(scenario.safety, problem.domain).filter(
+        positions, state.u_nominal, problem.radius(positions[:, 2])
+    )
+    print(to_json(report(positions, state, safety)))
     return 0

@@ -1,7 +1,10 @@
 """Simulate the controller offline (single integrator, eq. 9) and write CSV logs and figures.
 
 Writes DIR/trajectory.csv, DIR/metrics.csv, DIR/coverage.png (as the paper's Fig. 2) and
-DIR/metrics.png (as Fig. 3). Exit status 1 if the run stopped early (time step too long).
+DIR/metrics.png (as Fig. 3). Unless the scenario's [safety] mode is "off", every velocity passes
+the safety filter (period dt) and metrics.csv has one column per robot, min_barrier_<id> = h_i^min
+(inf while the robot is alone), drawn as Fig. 3b. Exit status 1 if the run stopped early (time
+step too long).
 """
 
 from __future__ import annotations
@@ -58,13 +61,19 @@ def run(args: argparse.Namespace) -> int:
     from ..configtable import ConfigError
     from ..plots import Panel, density_image, save_coverage_png, save_metrics_png
     from ..recorder import RunRecorder
-    from ..simulate import SimStep, simulate, step_count
+    from ..safety import SafetyFilter
+    from ..simulate import MIN_BARRIER, SimStep, barrier_filter, simulate, step_count
 
     scenario = load_scenario(args.scenario)
     if args.dt > args.duration:
         raise ConfigError("--dt", f"must not exceed --duration ({args.duration:g} s)")
     out = args.out if args.out is not None else Path("runs") / scenario.path.stem
     steps = step_count(args.duration, args.dt)
+    safety = scenario.safety
+    safety_filter = velocity_filter = None
+    if safety.mode != "off":
+        safety_filter = SafetyFilter(safety, scenario.problem.domain, period_s=args.dt)
+        velocity_filter = barrier_filter(safety_filter, scenario.problem)
     console = Console(stderr=True)
     progress = Progress(
         TextColumn("simulate"),
@@ -95,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
             scenario.positions,
             duration=args.duration,
             dt=args.dt,
+            velocity_filter=velocity_filter,
             on_step=on_step,
         )
 
@@ -116,7 +126,13 @@ def run(args: argparse.Namespace) -> int:
         Panel("speed ‖u_i‖", np.linalg.norm(result.velocity, axis=2), log=True),
     ]
     panels += [Panel(name, values) for name, values in result.robot_metrics.items()]
-    panels += [Panel(name, values) for name, values in result.metrics.items()]
+    swarm = dict(result.metrics)
+    columns = [f"{MIN_BARRIER}_{i}" for i in range(len(scenario.positions))]
+    barrier = np.column_stack([swarm.pop(c) for c in columns]) if columns[0] in swarm else None
+    if barrier is not None:  # Fig. 3b; a robot without neighbours has no line
+        barrier = np.where(np.isfinite(barrier), barrier, np.nan)
+        panels.append(Panel("min barrier h_i^min", barrier, reference=0.0))
+    panels += [Panel(name, values) for name, values in swarm.items()]
     save_metrics_png(out / "metrics.png", t=result.t, H=result.H, H_max=result.H_max, panels=panels)
 
     print(
@@ -124,6 +140,13 @@ def run(args: argparse.Namespace) -> int:
         f"H = {result.H[0]:.6f} -> {result.H[-1]:.6f} "
         f"({100 * result.H[-1] / result.H_max:.2f} % of H_max = {result.H_max:.6f})"
     )
+    if safety_filter is not None:
+        c = safety_filter.counters
+        lowest = np.nanmin(barrier) if np.any(np.isfinite(barrier)) else math.inf
+        print(
+            f"safety filter ({safety.mode}): {c.active} active and {c.infeasible} infeasible "
+            f"robot-steps, min h_ij = {lowest:.6g}"
+        )
     if result.stop_reason is not None:
         print(f"error: stopped early: {result.stop_reason}", file=sys.stderr)
         return 1
