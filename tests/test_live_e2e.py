@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.frames import MissionFrame
 from groundstation.live import load_live
+from groundstation.live_plots import plot_run
 from groundstation.mission import Phase
 from groundstation.safety import SafetyFilter
 from groundstation.service import MissionService, ServiceOptions
@@ -192,6 +194,52 @@ async def test_paper_mission_converges_safely_and_lands(
     run = tmp_path / "run"
     for name in ("telemetry.tlog", "states.csv", "setpoints.csv", "metrics.csv", "events.log"):
         assert (run / name).stat().st_size > 0, name
+    log.info("%s: H = %.6f (offline %.6f), closest pair %.3f m", flavour, H, optimum,
+             flight.min_distance_m)  # fmt: skip
+    if flavour == "ardupilot":
+        for png in plot_run(run):
+            assert png.stat().st_size > 10_000
+        tlog = mavutil.mavlink_connection(str(run / "telemetry.tlog"))
+        kinds = set()
+        while (msg := tlog.recv_match()) is not None:
+            kinds.add(msg.get_type())
+        tlog.close()
+        assert {"GLOBAL_POSITION_INT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_ACK"} <= kinds
+
+
+async def test_operator_commands_over_the_control_socket(tmp_path: Path) -> None:
+    answers: list[str] = []
+    held: list[float] = []
+
+    async def operate(_swarm: Swarm, service: MissionService) -> None:
+        await coverage_time(service, 2.0)
+        reader, writer = await asyncio.open_connection(*service.control_address)
+
+        async def say(text: str) -> None:
+            writer.write(text.encode() + b"\n")
+            await writer.drain()
+            answers.append((await reader.readline()).decode().strip())
+
+        await say("pause")
+        paused_at = service.clock.now()
+        while service.clock.now() < paused_at + 1.0:
+            await asyncio.sleep(service.config.period_s / SPEEDUP)
+            held.append(float(np.abs(service.last_tick.u_domain).max()))
+        await say("resume")
+        await say("land 3")
+        await say("status")
+        writer.close()
+
+    flight = await fly(tmp_path, during=operate)
+    service = flight.service
+    assert answers[:3] == ["ok: paused, hovering", "ok: resumed", "ok: landing 3"]
+    assert answers[3].startswith("covering")
+    assert max(held[2:]) < 1e-6  # hovering while paused
+    _H, active = final_coverage(service)
+    assert active == 4  # the others re-cover vehicle 3's area
+    assert service.supervisor.phase is SwarmPhase.DONE
+    assert flight.min_distance_m >= service.safety.d_safe * service.config.scale
+    assert_all_landed(flight)
 
 
 async def coverage_time(service: MissionService, seconds: float) -> float:

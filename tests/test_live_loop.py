@@ -1,0 +1,152 @@
+"""Control tick (sans-I/O) with the real coverage engine and OSQP filter; supervisor and config."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.config import parse_scenario
+from groundstation.configtable import ConfigError
+from groundstation.coverage.engine import evaluate
+from groundstation.fleet import FleetSnapshot
+from groundstation.frames import MissionFrame
+from groundstation.loop import ControlLoop, Health, Mode
+from groundstation.mission import Phase
+from groundstation.supervisor import Supervisor, SwarmPhase
+from protocols.mavlink.commands import CommandSender
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
+
+
+def scenario(changes: dict | None = None, drop: str | None = None):
+    data = tomllib.loads(SCENARIO.read_text())
+    data["mission"].update(changes or {})
+    if drop:
+        del data["mission"][drop]
+    return parse_scenario(data, SCENARIO)
+
+
+@pytest.fixture(scope="module")
+def live():
+    sc = scenario()
+    frame = MissionFrame(*sc.mission.origin, sc.mission.scale)
+    loop = ControlLoop(sc.problem, sc.safety, frame, period_s=0.1, margin_m=0.2)
+    return sc, frame, loop
+
+
+def snap(pos: np.ndarray, ages: list[float]) -> FleetSnapshot:
+    n = len(pos)
+    return FleetSnapshot(10.0, np.arange(1, n + 1), pos, np.array(ages), np.array(ages))
+
+
+def test_stale_is_held_lost_is_excluded_and_the_rest_cover(live) -> None:
+    sc, _frame, loop = live
+    pos = sc.positions.copy()
+    tick = loop.tick(snap(pos, [0.05, 0.05, 1.5, 0.05, 3.5]), Mode.COVER)
+    assert tick.health.tolist() == [Health.FRESH, Health.FRESH, Health.STALE, Health.FRESH,
+                                    Health.LOST]  # fmt: skip
+    assert tick.active == 4
+    np.testing.assert_array_equal(tick.vel_ned[[2, 4]], 0.0)  # never from stale data
+    assert np.all(np.isnan(tick.pos_domain[4]))
+    assert tick.H == pytest.approx(evaluate(sc.problem, pos[:4]).H, rel=1e-12)
+    assert np.all(np.linalg.norm(tick.vel_ned[[0, 1, 3]], axis=1) > 0.0)
+
+
+def test_setpoints_respect_the_limits_in_metres(live) -> None:
+    sc, frame, loop = live
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        pos = np.column_stack([rng.uniform(-1.4, 1.4, 5), rng.uniform(-0.9, 0.9, 5),
+                               rng.uniform(0.3, 2.5, 5)])  # fmt: skip
+        tick = loop.tick(snap(pos, [0.0] * 5), Mode.COVER)
+        horizontal = np.linalg.norm(tick.vel_ned[:, :2], axis=1)
+        assert np.all(horizontal <= sc.safety.max_speed * frame.scale_m + 1e-9)
+        assert np.all(np.abs(tick.vel_ned[:, 2]) <= sc.safety.max_climb * frame.scale_m + 1e-9)
+        np.testing.assert_allclose(frame.domain_from_vel_ned(tick.vel_ned), tick.u_domain)
+
+
+def test_hold_stage_and_managed_descent(live) -> None:
+    sc, _frame, loop = live
+    pos = sc.positions + np.array([0.2, 0.1, 0.3])
+    hold = loop.tick(snap(pos, [0.0] * 5), Mode.HOLD)
+    np.testing.assert_allclose(hold.vel_ned, 0.0, atol=1e-9)  # all apart: nothing to correct
+    stage = loop.tick(snap(pos, [0.0] * 5), Mode.STAGE, targets=sc.positions)
+    toward = np.einsum("ij,ij->i", stage.u_domain, sc.positions - pos)
+    assert np.all(toward > 0)
+    descend = np.array([True, False, False, False, False])
+    down = loop.tick(snap(pos, [0.0] * 5), Mode.HOLD, descend=descend, z_land=0.25)
+    assert down.vel_ned[0, 2] > 0  # NED: positive is down
+    np.testing.assert_allclose(down.vel_ned[1:], 0.0, atol=1e-9)
+
+
+def test_vehicles_inside_d_safe_are_pushed_apart_even_when_holding(live) -> None:
+    sc, _frame, loop = live
+    pos = sc.positions.copy()
+    pos[1] = pos[0] + np.array([0.1, 0.0, 0.0])  # 1 m apart, d_safe is 2.5 m
+    tick = loop.tick(snap(pos, [0.0] * 5), Mode.HOLD)
+    assert tick.min_barrier < 0
+    gap = pos[1] - pos[0]
+    assert np.dot(tick.u_domain[1] - tick.u_domain[0], gap) > 0
+
+
+def test_supervisor_operator_commands_and_managed_landing() -> None:
+    sc = scenario({"autostart": False})
+    sender = CommandSender(own_sysid=255)
+    sup = Supervisor(sc.mission, sc.positions, 0.0, z_floor=sc.safety.z_min)
+    assert not sup.started
+    assert sup.command("start", 0.0, sender) == "ok: starting"
+    assert sup.command("pause", 0.0, sender).startswith("ok")
+    assert sup.mode() is Mode.HOLD
+    assert sup.command("resume", 0.0, sender) == "ok: resumed"
+    assert sup.command("land 9", 0.0, sender).startswith("error: no vehicle")
+    assert sup.command("fly", 0.0, sender).startswith("error: commands are")
+    assert sup.command("pause now", 0.0, sender) == "error: pause takes no argument"
+    from groundstation.autopilots import ArduPilot
+    from groundstation.fleet import VehicleState
+
+    v = VehicleState(4, autopilot=3)
+    sup.discovered(v, 0, 0.0)
+    assert sup.robot_of == {4: 0}
+    life = sup.lifecycles[4]
+    assert isinstance(life.autopilot, ArduPilot)
+    life.phase = Phase.AIRBORNE
+    assert sup.command("land 4", 1.0, sender) == "ok: landing 4"
+    assert 4 in sup.descending
+    assert sup.descend_mask(np.array([4, 5])).tolist() == [True, False]
+    assert sup.phase is SwarmPhase.WAITING
+    assert "waiting" in sup.status()
+
+
+def test_mission_section_validation() -> None:
+    sc = scenario()
+    assert sc.mission.takeoff_alt_m == (3.0, 3.0, 8.0, 3.0, 3.0)  # [[robots]] z × scale
+    assert sc.mission.count == 5
+    assert sc.mission.period_s == pytest.approx(0.1)
+    discover = scenario({"discover": "udpin:0.0.0.0:14550", "count": 3}, drop="vehicles")
+    assert discover.mission.vehicles == ()
+    assert discover.mission.count == 3
+    cases = [
+        ({"vehicles": ["serial:/dev/ttyUSB0:57600"]}, "mission.vehicles[0]", "must be udpin"),
+        ({"vehicles": ["tcp:127.0.0.1:port"]}, "mission.vehicles[0]", "not a port number"),
+        ({"discover": "udpin:0.0.0.0:14550"}, "mission.vehicles", "either vehicles"),
+        ({"lost_after_s": 0.5}, "mission.lost_after_s", "must be > stale_after_s"),
+        ({"vehicles": ["tcp:a:1"] * 6}, "mission.vehicles", "6 vehicles but the scenario has 5"),
+        ({"takeoff_alt_m": [1.0, 2.0]}, "mission.takeoff_alt_m", "must have 5 elements"),
+        ({"takeoff_alt_m": -1.0}, "mission.takeoff_alt_m", "must be > 0"),
+        ({"on_failure": "panic"}, "mission.on_failure", "must be one of"),
+        ({"min_vehicles": 6}, "mission.min_vehicles", "must be ≤ the 5 vehicles"),
+        ({"scale": 0}, "mission.scale", "must be > 0"),
+        ({"colour": "red"}, "mission.colour", "unknown key"),
+    ]
+    for changes, field, reason in cases:
+        with pytest.raises(ConfigError) as err:
+            scenario(changes)
+        assert err.value.field == field, changes
+        assert reason in err.value.reason, (changes, err.value.reason)
+    with pytest.raises(ConfigError, match="origin"):
+        scenario(drop="origin")
+    assert dataclasses.replace(sc.mission, end="hover").end == "hover"
