@@ -11,6 +11,7 @@ import heapq
 import math
 
 import numpy as np
+import pymap3d
 
 from protocols.mavlink.codec import MAVLinkMessage
 from sim_vehicle.config import SwarmConfig
@@ -84,15 +85,9 @@ class Fleet:
     def add_duplicate(self, of_index: int, offset_ne_m: tuple[float, float]) -> Vehicle:
         """A second, independent vehicle claiming the system id of vehicle ``of_index``."""
         victim = self.vehicles[of_index]
-        lat, lon, alt = victim.origin
         north, east = offset_ne_m
-        # Small offsets: a local flat-earth step is accurate to well under a millimetre.
-        home = (
-            lat + math.degrees(north / 6_378_137.0),
-            lon + math.degrees(east / (6_378_137.0 * math.cos(math.radians(lat)))),
-            alt,
-        )
-        v = self._add(victim.sysid, home)
+        lat, lon, alt = pymap3d.enu2geodetic(east, north, 0.0, *victim.origin)
+        v = self._add(victim.sysid, (float(lat), float(lon), float(alt)))
         v.start_boot(self.time_s)
         self.reschedule(v)
         return v

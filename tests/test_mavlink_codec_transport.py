@@ -114,13 +114,18 @@ def test_tcp_server_and_client_exchange_frames_split_anywhere() -> None:
 def test_a_peer_that_does_not_read_loses_frames_instead_of_growing_memory() -> None:
     async def main() -> None:
         accepted: list = []
+        connected = asyncio.Event()
+
+        def on_connect(peer) -> None:
+            accepted.append(peer)
+            connected.set()
+
         server = await StreamServer.start(
-            lambda *_: None, "127.0.0.1", 0, on_connect=accepted.append, max_write_buffer=64 * 1024
+            lambda *_: None, "127.0.0.1", 0, on_connect=on_connect, max_write_buffer=64 * 1024
         )
         reader, writer = await asyncio.open_connection(*server.address)
         writer.transport.pause_reading()
-        while not accepted:
-            await asyncio.sleep(0.01)
+        await asyncio.wait_for(connected.wait(), 5)
         chunk = b"\0" * 65536
         sent = sum(accepted[0].send(chunk) for _ in range(400))  # 26 MB offered
         assert sent < 400

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, cast
@@ -81,6 +82,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     Peers are kept in a bounded table (``max_peers``, least recently heard evicted first) and
     expire after ``peer_idle_s`` without traffic, so spoofed source addresses cannot grow memory.
     Sending to an address does not create a peer; only receiving from it does.
+    ``receive_buffer`` (bytes) enlarges the socket's receive buffer.
     """
 
     def __init__(
@@ -90,9 +92,11 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         clock: Clock | None = None,
         max_peers: int = 64,
         peer_idle_s: float = 30.0,
+        receive_buffer: int | None = None,
     ) -> None:
         self._on_messages = on_messages
         self._clock = clock
+        self._receive_buffer = receive_buffer
         self.peers: PeerTable[Address, UdpPeer] = PeerTable(
             self._new_peer, max_peers=max_peers, idle_timeout_s=peer_idle_s, on_evict=self._retire
         )
@@ -153,6 +157,10 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         # Selector loops hand over a plain Transport subclass that implements the datagram API.
         self._transport = cast(asyncio.DatagramTransport, transport)
+        if self._receive_buffer is not None:
+            # Many peers at a high rate can outrun the default socket buffer between loop turns.
+            sock = transport.get_extra_info("socket")
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._receive_buffer)
         if self._clock is None:
             self._clock = _loop_clock()
 

@@ -96,8 +96,10 @@ class ArduPilotFlavour(Flavour):
     takeoff_mode = None
     after_takeoff_mode = None
     setpoints_on_ground = False
-    # Observed in SITL: nothing but HEARTBEAT until a ground station asks for streams.
+    # Nothing but HEARTBEAT until a ground station asks: ArduCopter defaults every SRn_* stream
+    # rate to 0 (GCS_MAVLINK_Parameters::var_info), and SITL was observed to behave so.
     default_streams = MappingProxyType({MAV.MAVLINK_MSG_ID_HEARTBEAT: 1.0})
+    # REQUEST_DATA_STREAM groups, as ArduCopter's STREAM_*_msgs (only what is emulated).
     data_stream_groups = MappingProxyType(
         {
             MAV.MAV_DATA_STREAM_EXTENDED_STATUS: (
@@ -113,7 +115,6 @@ class ArduPilotFlavour(Flavour):
             MAV.MAV_DATA_STREAM_EXTRA3: (
                 MAV.MAVLINK_MSG_ID_BATTERY_STATUS,
                 MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-                MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
             ),
         }
     )
