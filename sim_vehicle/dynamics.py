@@ -78,6 +78,8 @@ class Dynamics:
         self.yaw, self.yaw_rate = z1.copy(), z1.copy()
         self.yaw_sp, self.yaw_rate_sp = z1.copy(), z1.copy()
         self.thrust = np.zeros(0, dtype=bool)
+        #: True: turn to ``yaw_sp``; False: turn at ``yaw_rate_sp`` (0 holds the heading).
+        self.yaw_track = np.zeros(0, dtype=bool)
         self.on_ground = np.zeros(0, dtype=bool)
         self.h_mode = np.zeros(0, dtype=np.int8)
         self.v_mode = np.zeros(0, dtype=np.int8)
@@ -88,7 +90,8 @@ class Dynamics:
 
     _VECTORS = ("pos_ned", "vel_ned", "accel_ned", "vel_sp", "pos_sp")
     _SCALARS = (
-        "yaw", "yaw_rate", "yaw_sp", "yaw_rate_sp", "thrust", "on_ground", "h_mode", "v_mode",
+        "yaw", "yaw_rate", "yaw_sp", "yaw_rate_sp", "yaw_track", "thrust", "on_ground", "h_mode",
+        "v_mode",
         "speed_xy", "speed_up", "speed_down", "accel_xy", "accel_z",
         "tau_xy", "tau_z", "gain_xy", "gain_z",
     )  # fmt: skip
@@ -107,7 +110,6 @@ class Dynamics:
         self.n += 1
         self.pos_ned[i] = pos_ned
         self.pos_sp[i] = pos_ned
-        self.yaw_sp[i] = np.nan
         self.on_ground[i] = pos_ned[2] >= 0.0
         self.set_limits(i, limits)
         return i
@@ -146,7 +148,10 @@ class Dynamics:
         self, i: int, yaw_rad: float | None = None, yaw_rate_rad_s: float = 0.0
     ) -> None:
         """Turn to ``yaw_rad`` (None: keep turning at ``yaw_rate_rad_s``, 0 holds the heading)."""
-        self.yaw_sp[i] = np.nan if yaw_rad is None else yaw_rad
+        if not (math.isfinite(yaw_rate_rad_s) and (yaw_rad is None or math.isfinite(yaw_rad))):
+            raise ValueError(f"non-finite yaw command for body {i}")
+        self.yaw_track[i] = yaw_rad is not None
+        self.yaw_sp[i] = 0.0 if yaw_rad is None else yaw_rad
         self.yaw_rate_sp[i] = yaw_rate_rad_s
 
     def cut_thrust(self, i: int) -> None:
@@ -203,7 +208,7 @@ class Dynamics:
         self.accel_ned = acc
 
         yaw_err = np.angle(np.exp(1j * (self.yaw_sp - self.yaw)))
-        rate = np.where(np.isnan(self.yaw_sp), self.yaw_rate_sp, _YAW_GAIN_1_S * yaw_err)
+        rate = np.where(self.yaw_track, _YAW_GAIN_1_S * yaw_err, self.yaw_rate_sp)
         rate = np.where(off | ground, 0.0, np.clip(rate, -_MAX_YAW_RATE_RAD_S, _MAX_YAW_RATE_RAD_S))
         self.yaw_rate = rate
         self.yaw = np.angle(np.exp(1j * (self.yaw + rate * dt)))

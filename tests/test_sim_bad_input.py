@@ -116,7 +116,8 @@ def test_garbage_damage_wrong_targets_and_nan_setpoints_over_tcp() -> None:
             counters = swarm.counters(0)
             assert np.isfinite(vehicle.dyn.pos_ned).all()
             assert np.isfinite(vehicle.dyn.vel_sp).all()
-            assert np.isfinite(vehicle.dyn.yaw_sp[~np.isnan(vehicle.dyn.yaw_sp)]).all()
+            assert np.isfinite(vehicle.dyn.yaw_sp).all()
+            assert np.isfinite(vehicle.dyn.yaw_rate_sp).all()
             assert counters["vehicle"]["setpoints_applied"] == 0
             assert counters["vehicle"]["setpoint_errors"] == {
                 "non_finite": 4,

@@ -138,3 +138,19 @@ def test_bodies_in_one_array_evolve_as_if_alone() -> None:
     for i, single in enumerate(alone):
         run(single, 4.0)
         np.testing.assert_allclose(together.pos_ned[i], single.pos_ned[0], atol=1e-12)
+
+
+def test_yaw_turns_to_a_heading_or_at_a_rate_and_is_held_otherwise() -> None:
+    dyn, i = hovering_body(limits_of(PX4Flavour()))
+    dyn.command_yaw(i, math.pi / 2)
+    run(dyn, 5.0)
+    assert dyn.yaw[i] == pytest.approx(math.pi / 2, abs=1e-3)
+    start = float(dyn.yaw[i])
+    dyn.command_yaw(i, None, 0.2)
+    run(dyn, 1.0)
+    assert dyn.yaw[i] == pytest.approx(start + 0.2, abs=1e-9)
+    dyn.command_yaw(i)
+    run(dyn, 1.0)
+    assert dyn.yaw[i] == pytest.approx(start + 0.2, abs=1e-9)
+    with pytest.raises(ValueError, match="non-finite"):
+        dyn.command_yaw(i, math.nan)
