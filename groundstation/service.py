@@ -4,6 +4,13 @@ Data flows one way: link -> router (duplicate ids dropped) -> fleet (validated s
 supervisor/lifecycles (commands) and control loop (coverage -> safety -> NED m/s) -> link.
 Tasks: the fixed-rate control tick, the 1 Hz GCS heartbeat, and an optional operator socket.
 
+The tick runs on a fixed schedule (one per period) whose phase locks to the telemetry: a tick
+runs as soon as every vehicle under control has sent a new position since the previous tick (at
+least half a period after it) and the schedule restarts from there; otherwise it runs at the
+scheduled time, or just after the next position to arrive within a quarter period of it (so
+it uses telemetry that is milliseconds old, not whatever is left since the last burst). With
+positions requested at the control rate, setpoints are computed right after each round.
+
 Time: every core gets mission time from :class:`MissionClock`, which is the event loop's clock
 times ``speedup`` (1 for real vehicles; an emulator run faster than real time gets the same factor,
 so rates and timeouts keep their meaning in mission seconds).
@@ -16,7 +23,7 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,15 +33,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.link import GCS_SYSID, Endpoint, Link, gcs_heartbeat, open_link
-from protocols.mavlink.router import Router
-from protocols.mavlink.stats import LinkStats
 
 from .config import Scenario
-from .fleet import Fleet
+from .fleet import Fleet, VehicleState
 from .frames import MissionFrame
 from .live_recorder import LiveRecorder
 from .loop import ControlLoop, Health, Mode, TickResult
 from .mission_config import MissionConfig
+from .network import Network
 from .safety import SafetyConfig
 from .supervisor import FINISHED, Supervisor
 
@@ -81,6 +87,8 @@ class ServiceStats:
     latency_ms: list[float] = field(default_factory=list)
     compute_ms: list[float] = field(default_factory=list)
     setpoints_sent: int = 0
+    #: Ticks that ran on the period deadline because some position had not arrived.
+    deadline_ticks: int = 0
 
 
 class MissionService:
@@ -106,18 +114,27 @@ class MissionService:
         self.safety = safety
         self.stats = ServiceStats()
         self.events: list[tuple[float, str]] = []
-        self.router: Router[Hashable] = Router(rebind_after_s=max(5.0, mission.lost_after_s))
         self.fleet = Fleet(self.frame)
         self.sender = CommandSender(own_sysid=GCS_SYSID)
+        self.network = Network(
+            self.fleet,
+            self.sender,
+            rebind_after_s=max(5.0, mission.lost_after_s),
+            on_new_vehicle=self._new_vehicle,
+            on_position=self._position_in,
+        )
+        self.router = self.network.router
+        self.link_stats = self.network.link_stats
         self.links: list[Link] = []
-        self.link_stats: dict[int, LinkStats] = {}
-        self._link_of_source: dict[Hashable, Link] = {}
         self._link_index: dict[str, int] = {}
         self._health: dict[int, Health] = {}
         self._boot = 0.0
         self.control_address: tuple[str, int] | None = None
         self.last_tick: TickResult | None = None
         self.started = asyncio.Event()
+        self._round = asyncio.Event()  # every controlled vehicle sent a position since the tick
+        self._position = asyncio.Event()  # any position arrived
+        self._awaiting: set[int] = set()
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def run(self) -> Supervisor:
@@ -143,7 +160,10 @@ class MissionService:
             try:
                 for k, endpoint in enumerate(self.endpoints):
                     link = open_link(
-                        endpoint, self._on_messages, on_raw=self._on_raw, clock=self.clock.now
+                        endpoint,
+                        self.network.on_messages,
+                        on_raw=self._on_raw,
+                        clock=self.clock.now,
                     )
                     self._link_index[link.name] = k
                     await link.start()
@@ -182,37 +202,20 @@ class MissionService:
         self.recorder.now = self.clock.now()
         self.recorder.frame(outgoing, data)
 
-    def _on_messages(
-        self, link: Link, source: Hashable, messages: list[MAVLinkMessage], now: float
-    ) -> None:
-        self._link_of_source[source] = link
-        for msg in messages:
-            if not self.router.accept(source, msg, now):
-                continue
-            header = msg.get_header()
-            known = header.srcSystem in self.fleet.vehicles
-            vehicle = self.fleet.ingest(msg, now)
-            if vehicle is None:
-                continue
-            stats = self.link_stats.get(vehicle.sysid)
-            if stats is None:
-                stats = self.link_stats[vehicle.sysid] = LinkStats()
-            stats.received(now)
-            if msg.get_msgId() == MAV.MAVLINK_MSG_ID_COMMAND_ACK:
-                self.sender.on_ack(msg, (header.srcSystem, header.srcComponent), now)
-            if not known:
-                self.supervisor.discovered(vehicle, self._link_index.get(link.name), now)
+    def _new_vehicle(self, vehicle: VehicleState, link: Link) -> None:
+        self.supervisor.discovered(vehicle, self._link_index.get(link.name), self.clock.now())
+
+    def _position_in(self, vehicle: VehicleState) -> None:
+        self._position.set()
+        awaiting = self._awaiting
+        if vehicle.sysid in awaiting:
+            awaiting.discard(vehicle.sysid)
+            if not awaiting:
+                self._round.set()
 
     # -- send -----------------------------------------------------------------------------------
     def send(self, sysid: int, msg: MAVLinkMessage) -> bool:
-        source = self.router.source_of(sysid)
-        link = self._link_of_source.get(source) if source is not None else None
-        if link is None:
-            return False
-        ok = link.send(source, msg)
-        if ok and sysid in self.link_stats:
-            self.link_stats[sysid].sent(self.clock.now())
-        return ok
+        return self.network.send(sysid, msg, self.clock.now())
 
     def _flush_commands(self, now: float) -> None:
         for (sysid, _compid), msg in self.sender.poll(now):
@@ -234,23 +237,41 @@ class MissionService:
     # -- the control tick -----------------------------------------------------------------------
     async def _control(self) -> None:
         period = self.config.period_s
-        k = 0
+        last = scheduled = self.clock.now()
         while not self.supervisor.ended:
-            k += 1
-            await self._sleep_until(k * period)
+            scheduled += period
+            await self._sleep_until(last + 0.5 * period)
+            locked = await self._wait(self._round, scheduled)
+            if not locked:
+                self.stats.deadline_ticks += 1
+                self._position.clear()
+                await self._wait(self._position, scheduled + 0.25 * period)
             now = self.clock.now()
-            if now > (k + 1) * period:  # fell behind by more than a tick: skip, do not burst
+            if now > scheduled + period:  # fell behind by more than a tick: skip, do not burst
                 self.stats.overruns += 1
-                k = int(now / period)
+                scheduled = now
+            if locked:
+                scheduled = now
+            last = now
             self._tick(now)
+
+    async def _wait(self, event: asyncio.Event, until: float) -> bool:
+        """Wait for ``event`` until mission time ``until``; True if it is set."""
+        if event.is_set():
+            return True
+        delay = self.clock.wall_of(until) - asyncio.get_running_loop().time()
+        try:
+            await asyncio.wait_for(event.wait(), max(0.0, delay))
+        except TimeoutError:
+            return False
+        return True
 
     def _tick(self, now: float) -> None:
         t0 = time.perf_counter()
         sup = self.supervisor
-        for sysid, msg in sup.step(now, self.fleet, self.sender, self._link_lost):
-            self.send(sysid, msg)
-        self._flush_commands(now)
         flying = sup.flying()
+        self._round.clear()
+        self._awaiting = set(flying)
         snap = self.fleet.snapshot(now, flying)
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
@@ -260,8 +281,11 @@ class MissionService:
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), self._setpoint(int(sysid), vel, boot_ms))
         sent_at = self.clock.now()
-        self.stats.setpoints_sent += len(tick.sysids)
         compute_ms = 1e3 * (time.perf_counter() - t0)
+        self.stats.setpoints_sent += len(tick.sysids)
+        # Lifecycles and commands after the setpoints: they are not on the latency path.
+        for sysid, msg in sup.step(now, self.fleet, self.sender, self._link_lost):
+            self.send(sysid, msg)
         latency_ms = 1e3 * (sent_at - tick.newest_rx) / self.options.speedup
         self.last_tick = tick
         self.stats.ticks += 1

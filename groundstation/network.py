@@ -1,0 +1,93 @@
+"""The vehicles' network: routed, validated telemetry into the fleet, and messages out by sysid.
+
+This is the receive half of the service and its send path, without any asyncio: links call
+:meth:`Network.on_messages`; the router drops duplicate system ids, the fleet validates and
+stores, COMMAND_ACKs go to the command sender, and two hooks tell the owner about a new vehicle
+and about each accepted position (the control loop locks its phase to those).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Hashable
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from protocols.mavlink.codec import MAVLinkMessage
+from protocols.mavlink.commands import CommandSender
+from protocols.mavlink.link import Link
+from protocols.mavlink.router import Router
+from protocols.mavlink.stats import LinkStats
+
+from .fleet import Fleet, VehicleState
+
+MAV = mavlink2
+POSITION = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+ACK = MAV.MAVLINK_MSG_ID_COMMAND_ACK
+
+
+def _ignore_vehicle(_vehicle: VehicleState, _link: Link) -> None:
+    return None
+
+
+def _ignore_position(_vehicle: VehicleState) -> None:
+    return None
+
+
+class Network:
+    """Router, fleet and per-vehicle link statistics of one ground station."""
+
+    def __init__(
+        self,
+        fleet: Fleet,
+        sender: CommandSender,
+        *,
+        rebind_after_s: float = 5.0,
+        on_new_vehicle: Callable[[VehicleState, Link], None] = _ignore_vehicle,
+        on_position: Callable[[VehicleState], None] = _ignore_position,
+    ) -> None:
+        self.fleet = fleet
+        self.sender = sender
+        self.router: Router[Hashable] = Router(rebind_after_s=rebind_after_s)
+        self.link_stats: dict[int, LinkStats] = {}
+        self.link_of_source: dict[Hashable, Link] = {}
+        self.on_new_vehicle = on_new_vehicle
+        self.on_position = on_position
+
+    def on_messages(
+        self, link: Link, source: Hashable, messages: list[MAVLinkMessage], now: float
+    ) -> None:
+        """What a link decoded from ``source`` at ``now`` (framing already checked)."""
+        self.link_of_source[source] = link
+        router, fleet = self.router, self.fleet
+        for msg in messages:
+            if not router.accept(source, msg, now):
+                continue
+            header = msg.get_header()
+            known = header.srcSystem in fleet.vehicles
+            vehicle = fleet.ingest(msg, now)
+            if vehicle is None:
+                continue
+            stats = self.link_stats.get(vehicle.sysid)
+            if stats is None:
+                stats = self.link_stats[vehicle.sysid] = LinkStats()
+            stats.received(now)
+            msg_id = msg.get_msgId()
+            if msg_id == POSITION:
+                if vehicle.position_at == now:
+                    self.on_position(vehicle)
+            elif msg_id == ACK:
+                self.sender.on_ack(msg, (header.srcSystem, header.srcComponent), now)
+            if not known:
+                self.on_new_vehicle(vehicle, link)
+
+    def send(self, sysid: int, msg: MAVLinkMessage, now: float) -> bool:
+        """Send to the autopilot of ``sysid`` through the link it was heard on."""
+        source = self.router.source_of(sysid)
+        link = self.link_of_source.get(source) if source is not None else None
+        if link is None:
+            return False
+        ok = link.send(source, msg)
+        stats = self.link_stats.get(sysid)
+        if ok and stats is not None:
+            stats.sent(now)
+        return ok
