@@ -176,3 +176,26 @@ class ControlLoop:
         out[:, :2] *= scale[:, None]
         out[:, 2] = np.clip(out[:, 2], -self.max_climb_m_s, self.max_climb_m_s)
         return out
+
+
+def vehicle_step(
+    problem: CoverageProblem,
+    safety_filter: SafetyFilter,
+    position: np.ndarray,
+    neighbours: np.ndarray,
+) -> np.ndarray:
+    """One vehicle's controller from its own and its neighbours' states: eq. 9, then eq. 13.
+
+    position (3,) and neighbours (K, 3), domain units, all fresh. Exact when ``neighbours``
+    holds every robot whose disk overlaps this one's (Remark 1) and every robot within the
+    filter's safety reach; extra robots do not change the result. Returns u (3,) units/s. This
+    is the step a per-vehicle agent runs; :meth:`ControlLoop.tick` computes the same for all.
+    """
+    own = np.reshape(np.asarray(position, dtype=float), (1, 3))
+    nb = np.asarray(neighbours, dtype=float).reshape(-1, 3)
+    pos = np.vstack([own, nb])
+    pos[:, 2] = np.maximum(pos[:, 2], _Z_EVAL_FLOOR)
+    u_nominal = evaluate(problem, pos).u_nominal[0]
+    radii = problem.radius(pos[:, 2])
+    result = safety_filter.filter_robot(pos[0], u_nominal, radii[0], pos[1:], radii[1:])
+    return result.u_safe[0]

@@ -14,7 +14,7 @@ from groundstation.configtable import ConfigError
 from groundstation.coverage.engine import evaluate
 from groundstation.fleet import FleetSnapshot
 from groundstation.frames import MissionFrame
-from groundstation.loop import ControlLoop, Health, Mode
+from groundstation.loop import ControlLoop, Health, Mode, vehicle_step
 from groundstation.mission import Phase
 from groundstation.supervisor import Supervisor, SwarmPhase
 from protocols.mavlink.commands import CommandSender
@@ -83,14 +83,40 @@ def test_hold_stage_and_managed_descent(live) -> None:
     np.testing.assert_allclose(down.vel_ned[1:], 0.0, atol=1e-9)
 
 
-def test_vehicles_inside_d_safe_are_pushed_apart_even_when_holding(live) -> None:
+def test_vehicles_inside_d_safe_never_close_in_even_when_holding(live) -> None:
+    """Holding goes through the filter too: a pair inside d_safe separates (or, on the filter's
+    fallback, hovers), it never closes in."""
     sc, _frame, loop = live
     pos = sc.positions.copy()
     pos[1] = pos[0] + np.array([0.1, 0.0, 0.0])  # 1 m apart, d_safe is 2.5 m
     tick = loop.tick(snap(pos, [0.0] * 5), Mode.HOLD)
     assert tick.min_barrier < 0
     gap = pos[1] - pos[0]
-    assert np.dot(tick.u_domain[1] - tick.u_domain[0], gap) > 0
+    assert np.dot(tick.u_domain[1] - tick.u_domain[0], gap) >= 0
+
+
+def separated_starts(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    """Random flight states of 5 robots, every pair farther apart than the filter's d_safe."""
+    out = []
+    while len(out) < count:
+        pos = np.column_stack([rng.uniform(-1.4, 1.4, 5), rng.uniform(-0.9, 0.9, 5),
+                               rng.uniform(0.4, 1.5, 5)])  # fmt: skip
+        d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+        if d[np.triu_indices(5, 1)].min() > 0.35:
+            out.append(pos)
+    return out
+
+
+def test_vehicle_step_equals_the_fleet_tick_for_that_vehicle(live) -> None:
+    """What a per-vehicle agent computes from its neighbours is what the service sends it."""
+    sc, _frame, loop = live
+    rng = np.random.default_rng(8)
+    for pos in separated_starts(rng, 5):
+        tick = loop.tick(snap(pos, [0.0] * 5), Mode.COVER)
+        for i in range(5):
+            others = np.delete(pos, i, axis=0)
+            u = vehicle_step(sc.problem, loop.filter, pos[i], others)
+            np.testing.assert_allclose(u, tick.u_domain[i], atol=1e-6)
 
 
 def test_supervisor_operator_commands_and_managed_landing() -> None:
