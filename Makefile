@@ -11,7 +11,7 @@ $(BIN)/groundstation: pyproject.toml
 
 .PHONY: demo test lint bench
 demo: $(BIN)/groundstation
-	$(BIN)/groundstation simulate scenarios/paper.toml --out runs/paper
+	$(BIN)/groundstation demo --out runs/demo
 
 test: $(BIN)/groundstation
 	$(BIN)/python -m pytest -n 2 -q
