@@ -5,9 +5,10 @@ by 2‖d‖, so it reads nᵀ(u_i − u_j) ≥ −rate_ij with n = d/‖d‖ and
 eq. 12 as is, and eq. 13 as nᵀu_i ≥ −rate_ij/2 for each of the two robots (each takes half).
 Unit normals keep OSQP well scaled and make every row violation a speed.
 
-A pair row is implied by the speed limits when rate_ij ≥ 2·v (v = √(max_speed² + max_climb²)
-bounds ‖u_i‖, so |nᵀ(u_i − u_j)| ≤ 2v): such rows are dropped. This is exact, not an
-approximation, and bounds the rows to pairs closer than `redundancy_radius`.
+A pair row is dropped when a robot's own rows already imply it, which is exact, not an
+approximation: first when rate_ij ≥ 2·v (v = √(max_speed² + max_climb²) bounds ‖u_i‖, so
+|nᵀ(u_i − u_j)| ≤ 2v), which bounds the rows to pairs closer than `redundancy_radius`; then when
+the bound is below `floor`, the least nᵀu_i over the robot's speed disk and vertical bounds.
 
 Box. Altitude floor/ceiling and geofence are barriers on the linear functions z − z_min, z_max − z,
 x − x_lo, … so they give bounds on single components: u_z ≥ −α(z − z_min), u_z ≤ α(z_max − z),
@@ -172,6 +173,16 @@ def pair_terms(
     normal = np.where(apart[:, None], d / safe_dist[:, None], np.array([0.0, 0.0, 1.0]))
     rate = np.maximum(alpha(h) / (2.0 * safe_dist), -4.0 * v)
     return PairTerms(i, j, h, normal, rate)
+
+
+def floor(normal: np.ndarray, lo_z: np.ndarray, hi_z: np.ndarray, max_speed: float) -> np.ndarray:
+    """min of nᵀu over ‖u_xy‖ ≤ max_speed, lo_z ≤ u_z ≤ hi_z, per row: a row nᵀu ≥ b with b at or
+    below it is implied (the disk contains the speed polygon, so this holds for the polygon too).
+
+    normal (P, 3); lo_z, hi_z (P,) the vertical bounds of each row's robot.
+    """
+    planar = np.hypot(normal[:, 0], normal[:, 1])
+    return -max_speed * planar + np.minimum(normal[:, 2] * lo_z, normal[:, 2] * hi_z)
 
 
 def min_barrier(n: int, pairs: PairTerms) -> np.ndarray:

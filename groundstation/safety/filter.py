@@ -10,7 +10,9 @@ Neighbours N_i: robots whose sensing disks overlap robot i's (the paper's set), 
 closer (3-D) than `safety_reach` = d_safe + 2·v·horizon_s, since two low robots can be dangerously
 close with disjoint disks. Centralized mode (eq. 12) couples every pair; it keeps the rows of all
 pairs closer than the redundancy radius r* (farther ones are implied by the speed limits, see
-`barriers`), so it is eq. 12 over all pairs, exactly.
+`barriers`), so it is eq. 12 over all pairs, exactly. Pair rows ask for PAIR_MARGIN = 1e-9 more
+than the barrier condition where that keeps u = 0 feasible, so round-off cannot leave a pair on
+the wrong side.
 
 Per robot result:
 - "inactive": û_i already satisfies every row; u_safe = û_i exactly (decentralized), or the
@@ -25,8 +27,9 @@ Per robot result:
   Speed, altitude and fence rows are never relaxed (they are always feasible, `barriers`). Every
   other robot's QP is feasible at u = 0 (all its barriers are ≥ 0), so the problem always is.
   Status "infeasible" iff σ_i > 1e-6.
-  Hover: if OSQP's result cannot be trusted (status not solved, or solved inaccurate with a row of
-  that robot violated by more than 1e-6, or x not finite), the robot gets u = 0, which satisfies
+  Hover: if OSQP's result cannot be trusted for a robot (`qp`: no solved status, or neither a
+  verified polish nor the tightest tolerance; or a row of it violated by more than 1e-6, or x not
+  finite), the robot gets u = 0, which satisfies
   its half of every pair row with h ≥ 0 and every box row inside the box. In centralized mode the
   rows couple robots, so an untrusted result makes every robot hover.
 min_barrier_i = min of h_ij over the pairs the filter considered (N_i, and in centralized mode
@@ -49,6 +52,7 @@ from .barriers import (
     PairTerms,
     SpeedPolygon,
     box_bounds,
+    floor,
     min_barrier,
     neighbour_pairs,
     pair_terms,
@@ -57,13 +61,16 @@ from .barriers import (
     speed_bound,
 )
 from .config import SafetyConfig
-from .qp import SOLVED, SOLVED_INACCURATE, VARS, QPSolution, SlotQP
+from .qp import SOLVED_INACCURATE, VARS, QPSolution, SlotQP
 
 ACCEPT_TOL = 1e-6  # largest row violation (speed units) accepted from OSQP
+# Pair rows ask for this much more (speed units, see `_with_margin`), so that round-off in a
+# verified solution (about 1e-13) never leaves a pair on the wrong side of its barrier condition.
+PAIR_MARGIN = 1e-9
 SLACK_TOL = 1e-6  # σ_i above this marks the robot infeasible
 SLACK_COST = 1e3  # c_i = SLACK_COST·(v + ‖û_i‖)
 UNCHANGED_TOL = 1e-7  # centralized: ‖u_i − û_i‖∞ below this·max(1, ‖û_i‖∞) counts as inactive
-_GROWTH = 1.5  # eq. 13: slot capacity grows by this factor when a tick needs more
+_GROWTH = 1.25  # eq. 13: slot capacity grows by this factor when a tick needs more
 _LOOKAHEAD_S = 0.25  # eq. 12: slots cover the pairs that may need a row this soon
 
 
@@ -154,7 +161,7 @@ class SafetyFilter:
         box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
         if centralized:
             return self._centralized(pos, u_nom, terms, box, barrier)
-        rows = _split_rows(terms, self.v, n)
+        rows = _split_rows(terms, self.v, box, self.config.max_speed)
         return self._decentralized(u_nom, terms, rows, box, barrier, fleet=True)
 
     def filter_robot(
@@ -189,7 +196,7 @@ class SafetyFilter:
         if self.config.mode == "off":
             return self._result(u_nom.copy(), barrier, np.zeros(1, dtype=np.intp), np.zeros(1))
         box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
-        rows = _split_rows(terms, self.v, 1)
+        rows = _split_rows(terms, self.v, box, self.config.max_speed)
         return self._decentralized(u_nom, terms, rows, box, barrier, fleet=False)
 
     # -- eq. 13 ---------------------------------------------------------------------------------
@@ -213,11 +220,14 @@ class SafetyFilter:
             return self._result(u_nom.copy(), barrier, code, np.zeros(n))
 
         degree = np.bincount(rows.ego, minlength=n)
-        need = int(degree.max()) if len(rows.ego) else 0
         qp = self._fleet_qp if fleet else self._robot_qp
-        capacity = qp.slots // n if qp is not None and qp.n == n else 0
-        if qp is None or qp.n != n or need > capacity:
-            # Grow geometrically so that a slowly rising neighbour count rarely sets up again.
+        qp = qp if qp is not None and qp.n == n else None
+        need = int(degree.max(initial=0))
+        capacity = int(qp.slot_count[0]) if qp is not None and n else 0
+        if qp is None or need > capacity:
+            # The same number of slots for every robot (a robot's neighbours change every tick,
+            # the largest count slowly), grown geometrically so OSQP rarely sets up again.
+            # Per-robot counts were tried: far fewer rows, but a setup every few ticks.
             capacity = max(need, 1, math.ceil(_GROWTH * capacity))
             slot_ego = np.repeat(np.arange(n), capacity)
             qp = SlotQP(n, self.polygon.normals, slot_ego, None, interleave=True)
@@ -228,8 +238,9 @@ class SafetyFilter:
                 self._robot_qp = qp
         order = np.argsort(rows.ego, kind="stable")
         ego = rows.ego[order]
-        start = np.concatenate([[0], np.cumsum(degree)[:-1]])
-        slot = ego * capacity + np.arange(len(ego)) - start[ego]
+        first_slot = np.concatenate([[0], np.cumsum(qp.slot_count)[:-1]])
+        first_row = np.concatenate([[0], np.cumsum(degree)[:-1]])
+        slot = first_slot[ego] + np.arange(len(ego)) - first_row[ego]
         values = qp.placeholder.copy()
         values[slot, :3] = rows.normal[order]
         slot_lo = np.full(qp.slots, -np.inf)
@@ -237,7 +248,11 @@ class SafetyFilter:
 
         candidates = _candidates(n, terms, box)
         sol = qp.solve(
-            self._cost(u_nom), *self._box_rows(box, candidates), slot_lo, values, ~feasible
+            self._cost(u_nom),
+            *self._box_rows(box, candidates),
+            slot_lo,
+            values,
+            ~feasible,
         )
         u, slack, trusted = self._accept(sol, n)
         hover = ~trusted & ~feasible
@@ -261,7 +276,14 @@ class SafetyFilter:
     ) -> FilterResult:
         n = len(pos)
         keep = terms.needed(self.v)
-        i, j, normal, bound = terms.i[keep], terms.j[keep], terms.normal[keep], -terms.rate[keep]
+        i, j, normal = terms.i[keep], terms.j[keep], terms.normal[keep]
+        bound = _with_margin(-terms.rate[keep])
+        speed = self.config.max_speed
+        implied = floor(normal, box.lo[i, 0], box.hi[i, 0], speed) + floor(
+            -normal, box.lo[j, 0], box.hi[j, 0], speed
+        )
+        keep = bound > implied
+        i, j, normal, bound = i[keep], j[keep], normal[keep], bound[keep]
         du = u_nom[i] - u_nom[j]
         if _box_feasible(u_nom, box, self.polygon).all() and np.all(
             np.einsum("ij,ij->i", normal, du) >= bound
@@ -308,7 +330,8 @@ class SafetyFilter:
     # -- shared ---------------------------------------------------------------------------------
 
     def _cost(self, u_nom: np.ndarray) -> np.ndarray:
-        """q of ‖u − û‖² + c·σ: (−2û, c) per robot."""
+        """q of ‖u − û‖² + c·σ: (−2û, c) per robot, also where σ is held at 0 (OSQP scales the
+        cost by its largest entry, so c sets the scale its ρ was tuned for; see `qp.SETTINGS`)."""
         q = np.empty((len(u_nom), VARS))
         q[:, :3] = -2.0 * u_nom
         q[:, 3] = SLACK_COST * (self.v + np.linalg.norm(u_nom, axis=1))
@@ -323,11 +346,11 @@ class SafetyFilter:
 
     def _accept(self, sol: QPSolution, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """u, σ and which robots' results can be trusted (see the module docstring)."""
-        if sol.x is None or sol.status not in (SOLVED, SOLVED_INACCURATE):
+        if sol.x is None:
             return np.zeros((n, 3)), np.zeros(n), np.zeros(n, dtype=bool)
-        trusted = sol.robot_violation <= ACCEPT_TOL
-        if sol.status == SOLVED_INACCURATE and trusted.all():
+        if sol.status == SOLVED_INACCURATE:
             self._count(inaccurate=1)
+        trusted = sol.trusted & (sol.robot_violation <= ACCEPT_TOL)
         return sol.x[:, :3].copy(), np.maximum(sol.x[:, 3], 0.0), trusted
 
     def _count(self, **increments: int) -> None:
@@ -360,18 +383,24 @@ def _check(
     return pos, u_nom, r
 
 
-def _split_rows(terms: PairTerms, v: float, n_ego: int) -> _Rows:
-    """Eq. 13's halves of the needed pair rows, for the robots below n_ego."""
+def _split_rows(terms: PairTerms, v: float, box: BoxBounds, max_speed: float) -> _Rows:
+    """Eq. 13's halves of the pair rows, for the robots of `box`, less the implied ones."""
     keep = terms.needed(v)
     normal = terms.normal[keep]
-    bound = -0.5 * terms.rate[keep]
+    bound = _with_margin(-0.5 * terms.rate[keep])
     ego = np.concatenate([terms.i[keep], terms.j[keep]])
-    mask = ego < n_ego
-    return _Rows(
-        ego[mask],
-        np.concatenate([normal, -normal])[mask],
-        np.concatenate([bound, bound])[mask],
-    )
+    normal = np.concatenate([normal, -normal])
+    bound = np.concatenate([bound, bound])
+    mask = ego < len(box.lo)
+    ego, normal, bound = ego[mask], normal[mask], bound[mask]
+    mask = bound > floor(normal, box.lo[ego, 0], box.hi[ego, 0], max_speed)
+    return _Rows(ego[mask], normal[mask], bound[mask])
+
+
+def _with_margin(bound: np.ndarray) -> np.ndarray:
+    """bound + PAIR_MARGIN, but never above 0 where the barrier is still ≥ 0 (bound ≤ 0): u = 0
+    must stay feasible there, or a robot held on two sides at h = 0 would have no input."""
+    return np.where(bound <= 0.0, np.minimum(bound + PAIR_MARGIN, 0.0), bound + PAIR_MARGIN)
 
 
 def _box_feasible(u: np.ndarray, box: BoxBounds, polygon: SpeedPolygon) -> np.ndarray:

@@ -11,16 +11,20 @@ values, so the pattern never changes when the set of pairs does; only values and
 updated (`update(q, l, u, Ax)`). The pattern is built from COO triplets straight into CSC, so no
 explicit zero is dropped, and `_perm` maps our layout to OSQP's CSC data order.
 
-Eq. 13 interleaves the rows robot by robot with the same number of slots each: A and P are block
-diagonal with one 4-variable block per robot, so one OSQP problem is exactly N independent QPs.
+Eq. 13 interleaves the rows robot by robot: A and P are block diagonal with one 4-variable block
+per robot, so one OSQP problem is exactly N independent QPs.
 
 Accuracy. ADMM alone converges slowly to 1e-6; polishing (solving the KKT system on the active
 set guessed from the duals) makes the result exact. OSQP polishes all blocks at once and rejects
 the lot if one guess is wrong, which happens often with hundreds of blocks. So eq. 13 is polished
 block by block here (`_polish_blocks`, a 4×4 system per robot, verified: primal feasibility and
 multiplier signs to 1e-9, which is the KKT system of a strictly convex QP, hence the optimum).
-Blocks whose guess fails are re-solved with ten times tighter ADMM tolerances, warm-started, down
-to 1e-9; eq. 12 uses OSQP's own polishing with the same ladder.
+The ladder: ADMM to EPS_LADDER[0], polish; blocks not verified go on to the next tolerance, in
+the whole problem if they are many, else as a small problem of their own (the rest need no more
+iterations), which also lets OSQP adapt ρ for them. Eq. 12 uses OSQP's own polishing with the
+same ladder. A robot's x is used only if it comes from a solve whose status is solved (or solved
+inaccurate) and either its polish was verified or it is ADMM's at the tightest rung; the filter
+then still checks every row to 1e-6.
 """
 
 from __future__ import annotations
@@ -34,15 +38,24 @@ import scipy.sparse as sp
 VARS = 4  # u_x, u_y, u_z, σ
 SLACK_WEIGHT = 1.0  # w, keeps the problem strictly convex in σ
 _PLACEHOLDER = np.array([0.5, 0.5, 0.5, 1.0])  # any nonzero values: the row is unbounded
-EPS_LADDER = (1e-3, 1e-5, 1e-7, 1e-9)  # ADMM tolerances, tried in turn until verified
+EPS_LADDER = (1e-2, 1e-4, 1e-6, 1e-9)  # ADMM tolerances, tried in turn until verified
 KKT_TOL = 1e-9  # primal and dual-sign tolerance of a verified block polish
+_APART = 0.25  # unverified blocks up to this fraction of the problem are solved on their own
+# OSQP divides the cost by about its largest entry ‖q‖∞ (its cost scaling), so the Hessian 2I
+# becomes about 2/‖q‖∞; ADMM converged fastest with ρ near that (profiled at several speeds
+# and length units), so ρ = RHO_TIMES_Q/‖q‖∞, reset when it is off by more than RHO_SLACK×.
+RHO_TIMES_Q = 2.0
+RHO_SLACK = 2.0
 SETTINGS = {
+    # ρ is set from the cost, not adapted (RHO_TIMES_Q): ADMM converged 3-10× faster that way
+    # than with OSQP's adaptive ρ, which also refactors whenever it moves, and runs are
+    # reproducible (the adaptive interval would depend on the measured setup time).
+    "rho": 1e-3,
+    "adaptive_rho": False,
     "eps_prim_inf": 1e-9,
     "eps_dual_inf": 1e-9,
     "polish_refine_iter": 5,
     "max_iter": 20000,
-    "check_termination": 5,
-    "adaptive_rho_interval": 25,  # fixed, so runs are reproducible (0 would time the setup)
     "warm_starting": True,
     "verbose": False,
 }
@@ -52,12 +65,13 @@ SOLVED_INACCURATE = osqp.SolverStatus.OSQP_SOLVED_INACCURATE
 
 @dataclass(frozen=True)
 class QPSolution:
-    """Result: OSQP status, x as (N, VARS) (None unless finite), each robot's worst row, and
-    which robots' x is the verified (polished) optimum."""
+    """Result: OSQP status, x as (N, VARS) (None unless finite), each robot's worst row, which
+    robots' x can be trusted and which is the verified (polished) optimum."""
 
     status: int
     x: np.ndarray | None
     robot_violation: np.ndarray  # (N,) worst bound violation of the robot's rows; inf if no x
+    trusted: np.ndarray  # (N,) bool: verified polish, or OSQP's solution at the tightest rung
     polished: np.ndarray  # (N,) bool
     iterations: int
 
@@ -66,7 +80,7 @@ class SlotQP:
     """One OSQP problem over `n` robots with `S` pair slots (see the module docstring).
 
     slot_ego (S,): the robot of each slot; slot_other (S,) or None: the second robot (eq. 12).
-    With `interleave` (eq. 13) slot_ego must be sorted with the same count for every robot.
+    With `interleave` (eq. 13) slot_ego must be sorted; robots may have different slot counts.
     """
 
     def __init__(
@@ -77,19 +91,29 @@ class SlotQP:
         slot_other: np.ndarray | None,
         *,
         interleave: bool,
+        adaptive_rho: bool = False,
     ) -> None:
         self.n = n
         self.slots = len(slot_ego)
         self.box_rows = 2 + len(polygon_normals)
         self.entries_per_slot = VARS if slot_other is None else 2 * VARS
         self.interleave = interleave
+        self._normals = polygon_normals
         robots = np.arange(n)
         B = self.box_rows
+        self.slot_count = np.bincount(slot_ego, minlength=n)
         if interleave:  # robot i's box rows, then its slots, contiguous
-            self.per_robot = B + self.slots // n
-            self.box_row = robots[:, None] * self.per_robot + np.arange(B)
-            rank = np.arange(self.slots) % (self.slots // n)
-            self.slot_row = slot_ego * self.per_robot + B + rank
+            first_slot = np.concatenate([[0], np.cumsum(self.slot_count)[:-1]])
+            self.row_start = np.concatenate([[0], np.cumsum(B + self.slot_count)[:-1]])
+            self.box_row = self.row_start[:, None] + np.arange(B)
+            rank = np.arange(self.slots) - first_slot[slot_ego]
+            self.slot_row = self.row_start[slot_ego] + B + rank
+            # Each robot's rows as a padded (n, R) table, −1 past its own rows (for the polish).
+            width = B + int(self.slot_count.max(initial=0))
+            local = np.arange(width)
+            self._block_rows = np.where(
+                local < (B + self.slot_count)[:, None], self.row_start[:, None] + local, -1
+            )
         else:
             self.box_row = robots[:, None] * B + np.arange(B)
             self.slot_row = n * B + np.arange(self.slots)
@@ -137,10 +161,13 @@ class SlotQP:
         self._owner = np.empty(self.m, dtype=np.intp)
         self._owner[self.box_row] = robots[:, None]
         self._owner[self.slot_row] = slot_ego
+        self._slot_ego = slot_ego
         self._second = None if slot_other is None else (self.slot_row, slot_other)
-        if interleave:  # where each COO entry sits in its robot's dense (rows, VARS) block
+        if interleave:  # where each COO entry sits in the robots' dense (n, R, VARS) blocks
             owner = c // VARS
-            self._block_index = (owner, r - owner * self.per_robot, c % VARS)
+            local = r - self.row_start[owner]
+            width = self._block_rows.shape[1]
+            self._block_index = (owner * width + local) * VARS + c % VARS
 
         self._p_diag = np.tile([2.0, 2.0, 2.0, 2.0 * SLACK_WEIGHT], n)
         index = np.arange(VARS * n + 1, dtype=np.int32)
@@ -148,6 +175,8 @@ class SlotQP:
         self._l = np.zeros(self.m)
         self._u = np.zeros(self.m)
         self._eps = EPS_LADDER[0]
+        self._adaptive = adaptive_rho
+        self._rho = SETTINGS["rho"]
         self._solver = osqp.OSQP()
         self._solver.setup(
             P,
@@ -158,7 +187,10 @@ class SlotQP:
             eps_abs=self._eps,
             eps_rel=self._eps,
             polishing=not interleave,
-            **SETTINGS,
+            **(
+                SETTINGS
+                | ({"adaptive_rho": True, "adaptive_rho_interval": 25} if adaptive_rho else {})
+            ),
         )
 
     def solve(
@@ -169,15 +201,18 @@ class SlotQP:
         slot_lo: np.ndarray,
         slot_values: np.ndarray,
         needed: np.ndarray | None = None,
+        *,
+        first_rung: int = 0,
+        warm: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> QPSolution:
-        """Update this tick's values and solve, warm-started from the last solution.
+        """Update this tick's values and solve, warm-started from the last solution (or `warm`).
 
         q: (n, VARS); box_lo, box_hi: (n, box_rows); slot_lo: (S,) (−inf for a placeholder);
         slot_values: (S, entries_per_slot) coefficients in the layout of the constructor;
         needed: (n,) bool, the robots whose result will be used (default all), for eq. 13's
-        block polish (the others are reported as not polished).
+        block polish (the others are reported as not polished); first_rung: where to start on
+        EPS_LADDER; warm: (x (n, VARS), y (m,)) to start from.
         """
-        which = np.arange(self.n) if needed is None else np.flatnonzero(needed)
         lo, hi = self._l, self._u
         lo[self.box_row] = box_lo
         hi[self.box_row] = box_hi
@@ -186,38 +221,120 @@ class SlotQP:
         values = self._coo_values
         values[self._slot_offset :] = slot_values.reshape(-1)
         self._A.data[:] = values[self._perm]
-        q = q.reshape(-1)
-        self._solver.update(q=q, l=lo, u=hi, Ax=self._A.data)
-
-        x = None
-        polished = np.zeros(self.n, dtype=bool)
-        iterations = 0
-        for eps in EPS_LADDER:
-            self._set_eps(eps)
-            res = self._solver.solve(raise_error=False)
-            status = int(res.info.status_val)
-            iterations += int(res.info.iter)
-            ok = status in (SOLVED, SOLVED_INACCURATE)
-            if not ok or res.x is None or not np.all(np.isfinite(res.x)):
-                x = None
-                break
-            x = res.x.reshape(self.n, VARS)
-            if self.interleave:
-                x_pol, ok = self._polish_blocks(q.reshape(self.n, VARS), x, res.y, which)
-                x = x.copy()
-                x[which[ok]] = x_pol[ok]
-                polished[:] = False
-                polished[which[ok]] = True
-                if ok.all():
-                    break
-            elif res.info.status_polish == 1:
-                polished[:] = True
-                break
+        q = q.reshape(self.n, VARS)
+        if not self._adaptive:
+            rho = RHO_TIMES_Q / max(float(np.abs(q).max(initial=0.0)), 1.0)
+            if not self._rho / RHO_SLACK < rho < self._rho * RHO_SLACK:
+                self._solver.update_settings(rho=rho)
+                self._rho = rho
+        self._solver.update(q=q.reshape(-1), l=lo, u=hi, Ax=self._A.data)
+        if warm is not None:
+            self._solver.warm_start(x=warm[0].reshape(-1), y=warm[1])
+        which = np.arange(self.n) if needed is None else np.flatnonzero(needed)
+        if self.interleave:
+            x, status, trusted, polished, iterations = self._solve_blocks(q, which, first_rung)
+        else:
+            x, status, trusted, polished, iterations = self._solve_coupled(first_rung)
         self._set_eps(EPS_LADDER[0])
         if x is None:
             self._solver.warm_start(x=np.zeros(VARS * self.n), y=np.zeros(self.m))
-            return QPSolution(status, None, np.full(self.n, np.inf), polished, iterations)
-        return QPSolution(status, x, self._robot_violation(x), polished, iterations)
+            return QPSolution(status, None, np.full(self.n, np.inf), trusted, polished, iterations)
+        violation = self._robot_violation(x)
+        return QPSolution(status, x, violation, trusted, polished, iterations)
+
+    def _rung(self, rung: int) -> tuple[int, int, np.ndarray | None, np.ndarray | None]:
+        """One OSQP solve at EPS_LADDER[rung]: status, iterations, x (n, VARS) and y if usable."""
+        self._set_eps(EPS_LADDER[rung])
+        res = self._solver.solve(raise_error=False)
+        status = int(res.info.status_val)
+        usable = status in (SOLVED, SOLVED_INACCURATE) and res.x is not None
+        if usable and np.all(np.isfinite(res.x)):
+            return status, int(res.info.iter), res.x.reshape(self.n, VARS).copy(), res
+        return status, int(res.info.iter), None, None
+
+    def _solve_coupled(self, first_rung: int):
+        """Eq. 12: OSQP's own polish, tightening until it succeeds (or the last rung)."""
+        x, status, iterations = None, SOLVED, 0
+        trusted = np.zeros(self.n, dtype=bool)
+        polished = np.zeros(self.n, dtype=bool)
+        for rung in range(first_rung, len(EPS_LADDER)):
+            status, its, x_rung, res = self._rung(rung)
+            iterations += its
+            if x_rung is None:
+                break
+            x = x_rung
+            if res.info.status_polish == 1:
+                polished[:] = True
+                break
+        trusted[:] = polished.all() or (x is not None and rung == len(EPS_LADDER) - 1)
+        return x, status, trusted, polished, iterations
+
+    def _solve_blocks(self, q: np.ndarray, which: np.ndarray, first_rung: int):
+        """Eq. 13: block polish after each rung; a few unverified blocks go on apart.
+
+        A robot's x is trusted if its block polish is verified, or if it is OSQP's solution at
+        the last (tightest) rung.
+        """
+        x, status, iterations = None, SOLVED, 0
+        trusted = np.zeros(self.n, dtype=bool)
+        polished = np.zeros(self.n, dtype=bool)
+        for rung in range(first_rung, len(EPS_LADDER)):
+            status, its, x_rung, res = self._rung(rung)
+            iterations += its
+            if x_rung is None:
+                break
+            if x is None:
+                x = x_rung
+            else:  # robots verified on an earlier rung keep their polished x
+                x[which] = x_rung[which]
+            x_pol, ok = self._polish_blocks(q, x_rung, res.y, which)
+            x[which[ok]] = x_pol[ok]
+            polished[which[ok]] = True
+            which = which[~ok]
+            if rung == len(EPS_LADDER) - 1:
+                trusted[which] = True
+            if not len(which) or rung == len(EPS_LADDER) - 1:
+                break
+            if len(which) <= _APART * self.n:
+                # Blocks are independent: iterating all of them for a few stubborn ones would
+                # waste the time of the rest. Solve those apart, from where they are.
+                # (From their x only: with the main problem's y, whose scale is not the small
+                # problem's, adaptive ρ was seen to need thousands of iterations.)
+                sub = self._subproblem(which)
+                slots = np.flatnonzero(np.isin(self._slot_ego, which))
+                part = sub.solve(
+                    q[which],
+                    self._l[self.box_row[which]],
+                    self._u[self.box_row[which]],
+                    self._l[self.slot_row[slots]],
+                    self._slot_values()[slots],
+                    warm=(x[which], np.zeros(sub.m)),
+                )
+                iterations += part.iterations
+                if part.x is not None:
+                    x[which] = part.x
+                trusted[which] = part.trusted
+                polished[which] = part.polished
+                break
+        trusted |= polished
+        return x, status, trusted, polished, iterations
+
+    def _slot_values(self) -> np.ndarray:
+        return self._coo_values[self._slot_offset :].reshape(self.slots, self.entries_per_slot)
+
+    def _subproblem(self, robots: np.ndarray) -> SlotQP:
+        """A new eq. 13 problem with the blocks of `robots` only (same slots per robot).
+
+        Small, so it can afford OSQP's adaptive ρ, which the stubborn blocks need.
+        """
+        return SlotQP(
+            len(robots),
+            self._normals,
+            np.repeat(np.arange(len(robots)), self.slot_count[robots]),
+            None,
+            interleave=True,
+            adaptive_rho=True,
+        )
 
     def _set_eps(self, eps: float) -> None:
         if eps != self._eps:
@@ -245,20 +362,26 @@ class SlotQP:
         every row within KKT_TOL, the active rows met, ν of the right sign. Returns (x, verified)
         for the robots `which`.
         """
-        R = self.per_robot
-        A = np.zeros((self.n, R, VARS))
+        R = self._block_rows.shape[1]
+        A = np.zeros(self.n * R * VARS)
         A[self._block_index] = self._coo_values
-        A = A[which]
-        rows = which[:, None] * R + np.arange(R)
-        lo, hi, yb = self._l[rows], self._u[rows], y[rows]
+        A = A.reshape(self.n, R, VARS)[which]
+        rows = self._block_rows[which]
+        pad = rows < 0  # past the robot's own rows: unbounded, never active
+        lo = np.where(pad, -np.inf, self._l[rows])
+        hi = np.where(pad, np.inf, self._u[rows])
+        yb = np.where(pad, 0.0, y[rows])
         xs, qs = x[which], q[which]
         ax = (A @ xs[..., None])[..., 0]
         equal = lo == hi
         lower = equal | ((ax - lo) < -yb)
         upper = ~lower & ((hi - ax) < yb)
         active = lower | upper
-        fits = active.sum(axis=1) <= VARS
-        pick = np.argsort(~active, axis=1, kind="stable")[:, :VARS]  # active rows first
+        # At most VARS rows: equality rows first, then by |y|. A degenerate vertex (more rows
+        # active than variables, common at a corner of the speed polygon) still has multipliers
+        # on VARS of them, and the check below tells whether this choice is one.
+        priority = np.where(active, np.where(equal, -np.inf, -np.abs(yb)), np.inf)
+        pick = np.argsort(priority, axis=1, kind="stable")[:, :VARS]
         r = np.arange(len(which))[:, None]
         chosen = active[r, pick]
         Aa = A[r, pick] * chosen[..., None]
@@ -279,5 +402,5 @@ class SlotQP:
         met = np.all(~chosen | (np.abs(axp[r, pick] - ba) <= KKT_TOL), axis=1)
         free = equal[r, pick]
         sign_ok = (free | ~at_lower | (nu <= KKT_TOL)) & (free | ~at_upper | (nu >= -KKT_TOL))
-        verified = fits & feasible & met & np.all(sign_ok, axis=1)
+        verified = feasible & met & np.all(sign_ok, axis=1)
         return xp, verified & np.all(np.isfinite(xp), axis=1)
