@@ -335,12 +335,18 @@ def test_pattern_grows_only_when_needed() -> None:
         np.testing.assert_allclose(res.u_safe[i], ref, atol=1e-6)
 
 
-def test_off_mode_passes_through_and_reports_barriers() -> None:
+def test_off_mode_drops_the_pair_rows_but_keeps_the_limits() -> None:
     cfg = SafetyConfig(mode="off", horizon_s=0.2)  # safety reach 0.3 + 2·1.118·0.2 = 0.75
     pos = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 1.0], [1.4, 1.1, 0.3]])
-    u = np.array([[5.0, 0, 0], [-5.0, 0, 0], [0, 0, -9.0]])
-    res = SafetyFilter(cfg, DOMAIN).filter(pos, u, np.array([0.1, 0.1, 0.01]))
-    np.testing.assert_array_equal(res.u_safe, u)
+    radii = np.array([0.1, 0.1, 0.01])
+    slow = np.array([[0.5, 0, 0], [-0.5, 0, 0], [0, 0, -0.05]])  # closing in, within the limits
+    res = SafetyFilter(cfg, DOMAIN).filter(pos, slow, radii)
+    np.testing.assert_allclose(res.u_safe, slow, atol=1e-9)  # no pair barrier stops them
     assert res.status == (FilterStatus.INACTIVE,) * 3
-    assert res.min_barrier[0] == pytest.approx(0.04 - cfg.d_safe**2)
+    assert res.min_barrier[0] == pytest.approx(0.04 - cfg.d_safe**2)  # still reported
     assert res.min_barrier[2] == np.inf  # alone: no overlap and beyond the safety reach
+    fast = np.array([[5.0, 0, 0], [-5.0, 0, 0], [0, 0, -9.0]])
+    res = SafetyFilter(cfg, DOMAIN).filter(pos, fast, radii)
+    assert np.all(np.linalg.norm(res.u_safe[:, :2], axis=1) <= cfg.max_speed + 1e-9)
+    assert np.all(np.abs(res.u_safe[:, 2]) <= cfg.max_climb + 1e-9)
+    assert res.status == (FilterStatus.ACTIVE,) * 3

@@ -64,12 +64,9 @@ def test_eval_reports_the_filter(
         assert robot["u_safe"] == expected.u_safe[i].tolist()
         assert robot["filter"] == expected.status[i]
         assert robot["min_barrier"] == pytest.approx(by_hand[i], rel=1e-12)
-    if mode == "off":
-        assert all(r["u_safe"] == r["u_nominal"] for r in doc["robots"])
-        assert {r["filter"] for r in doc["robots"]} == {"inactive"}
-    else:  # eq. 9 asks for up to 9.7 units/s here; the filter allows max_speed = 1
-        assert {r["filter"] for r in doc["robots"]} == {"active"}
-        assert max(np.linalg.norm(r["u_safe"][:2]) for r in doc["robots"]) <= 1.0 + 1e-9
+    # eq. 9 asks for up to 9.7 units/s here; the limits, on in every mode, allow max_speed = 1
+    assert {r["filter"] for r in doc["robots"]} == {"active"}
+    assert max(np.linalg.norm(r["u_safe"][:2]) for r in doc["robots"]) <= 1.0 + 1e-9
 
 
 def test_eval_min_barrier_is_null_when_alone(

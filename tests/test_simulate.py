@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from groundstation.config import load_scenario
 from groundstation.coverage.engine import evaluate
 from groundstation.plots import Panel, save_metrics_png
 from groundstation.recorder import RunRecorder
+from groundstation.safety import SafetyFilter
 from groundstation.simulate import FilteredVelocity, SimStep, simulate
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
@@ -52,13 +54,18 @@ def test_simulate_command_writes_the_run(tmp_path: Path, capsys: pytest.CaptureF
     np.testing.assert_array_equal(pos[0], scenario.positions)
     # The velocity on each row is the one applied from that instant (explicit Euler).
     np.testing.assert_allclose(pos[1:], pos[:-1] + 0.02 * vel[:-1], rtol=1e-10, atol=1e-11)
-    np.testing.assert_allclose(
-        vel[0], evaluate(scenario.problem, scenario.positions).u_nominal, rtol=1e-10
+    # paper.toml turns the pair barriers off; the always-on limits still bound eq. 9's input.
+    u_nominal = evaluate(scenario.problem, scenario.positions).u_nominal
+    radii = scenario.problem.radius(scenario.positions[:, 2])
+    limited = SafetyFilter(scenario.safety, scenario.problem.domain, period_s=0.02).filter(
+        scenario.positions, u_nominal, radii
     )
+    np.testing.assert_allclose(vel[0], limited.u_safe, rtol=1e-10, atol=1e-12)
+    assert np.all(np.linalg.norm(vel[:, :, :2], axis=2) <= scenario.safety.max_speed + 1e-9)
 
     header, metrics = read_csv(out / "metrics.csv")
-    assert header == ["t", "H"]
-    assert metrics.shape == (26, 2)
+    assert header == ["t", "H"] + [f"min_barrier_{i}" for i in range(n)]
+    assert metrics.shape == (26, 2 + n)
     np.testing.assert_allclose(metrics[:, 0], t[:, 0], atol=1e-12)
     for k in (0, 25):
         H = evaluate(scenario.problem, pos[k]).H
@@ -173,31 +180,40 @@ def test_velocity_filter_hook(tmp_path: Path, paper) -> None:
     assert (tmp_path / "metrics.png").read_bytes().startswith(PNG_MAGIC)
 
 
-def test_too_long_a_step_stops_the_run_and_keeps_the_files(
+def test_too_long_a_step_stops_the_run(paper) -> None:
+    """A disk covering the whole domain has no boundary in it, so u_z = K dP/dz < 0; unfiltered,
+    a step of 100 s would take the robot below the ground: the run stops there and says why."""
+    from groundstation.coverage.density import Uniform
+    from groundstation.coverage.domain import Rect
+
+    domain = Rect(0.0, 1.0, 0.0, 1.0)
+    problem = replace(paper.problem, domain=domain, density=Uniform(domain, 1.0))
+    result = simulate(problem, np.array([[0.5, 0.5, 3.0]]), duration=200.0, dt=100.0)
+    assert result.stop_reason == "at t = 100 s robot 0 would reach z = -3 ≤ 0; the step is too long"
+    assert len(result.t) == 1
+
+
+def test_the_altitude_floor_holds_however_long_the_step(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """A disk covering the whole domain has no boundary in it, so u_z = K dP/dz < 0 (-0.06 here);
-    a step of 100 s would take the robot below the ground: the run stops there, says why, exits 1
-    and still writes what it has."""
+    """The same descent through the CLI: the always-on floor (z_min, a barrier capped at h/dt)
+    stops it above the ground even with the pair barriers off and a 100 s step."""
     scenario = tmp_path / "high.toml"
     scenario.write_text(
         "[domain]\nx = [0.0, 1.0]\ny = [0.0, 1.0]\n"
         '[density]\nkind = "uniform"\n'
         "[sensing]\nhalf_angle_deg = 30.0\n"
-        '[safety]\nmode = "off"\n'  # the altitude floor would stop the descent
+        '[safety]\nmode = "off"\nz_min = 0.5\n'
         "[[robots]]\nposition = [0.5, 0.5, 3.0]\n"
     )
     out = tmp_path / "run"
     status = main(
-        ["simulate", str(scenario), "--duration", "200", "--dt", "100", "--out", str(out)]
+        ["simulate", str(scenario), "--duration", "400", "--dt", "100", "--out", str(out)]
     )
-    stdout, stderr = capsys.readouterr()
-    assert status == 1
-    assert stderr == (
-        "error: stopped early: at t = 100 s robot 0 would reach z = -3 ≤ 0; the step is too long\n"
-    )
-    assert stdout.startswith(f"{out}: 0 steps to t = 0 s")
+    capsys.readouterr()
+    assert status == 0
     _, traj = read_csv(out / "trajectory.csv")
-    assert traj.shape == (1, 8)
-    assert (out / "coverage.png").exists()
-    assert (out / "metrics.png").exists()
+    assert traj.shape == (5, 8)
+    # 100 s steps overshoot between the bounds (a smaller disk then climbs), never beyond them
+    assert traj[:, 4].min() == pytest.approx(0.5, abs=1e-9)
+    assert traj[:, 4].max() <= 3.0 + 1e-9

@@ -70,10 +70,9 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else Path("runs") / scenario.path.stem
     steps = step_count(args.duration, args.dt)
     safety = scenario.safety
-    safety_filter = velocity_filter = None
-    if safety.mode != "off":
-        safety_filter = SafetyFilter(safety, scenario.problem.domain, period_s=args.dt)
-        velocity_filter = barrier_filter(safety_filter, scenario.problem)
+    # Always filtered: mode "off" drops only the pair barriers, the limits stay on.
+    safety_filter = SafetyFilter(safety, scenario.problem.domain, period_s=args.dt)
+    velocity_filter = barrier_filter(safety_filter, scenario.problem)
     console = Console(stderr=True)
     progress = Progress(
         TextColumn("simulate"),
@@ -140,13 +139,12 @@ def run(args: argparse.Namespace) -> int:
         f"H = {result.H[0]:.6f} -> {result.H[-1]:.6f} "
         f"({100 * result.H[-1] / result.H_max:.2f} % of H_max = {result.H_max:.6f})"
     )
-    if safety_filter is not None:
-        c = safety_filter.counters
-        lowest = np.nanmin(barrier) if np.any(np.isfinite(barrier)) else math.inf
-        print(
-            f"safety filter ({safety.mode}): {c.active} active and {c.infeasible} infeasible "
-            f"robot-steps, min h_ij = {lowest:.6g}"
-        )
+    c = safety_filter.counters
+    lowest = np.nanmin(barrier) if np.any(np.isfinite(barrier)) else math.inf
+    print(
+        f"safety filter ({safety.mode}): {c.active} active and {c.infeasible} infeasible "
+        f"robot-steps, min h_ij = {lowest:.6g}"
+    )
     if result.stop_reason is not None:
         print(f"error: stopped early: {result.stop_reason}", file=sys.stderr)
         return 1

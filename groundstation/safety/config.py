@@ -4,7 +4,10 @@ All lengths are in the scenario's domain units and all times in seconds (a live 
 with its metres-per-unit scale). The defaults are the single source of truth (the dataclass
 fields); they keep the filter on and every limit finite:
 
-    mode = "decentralized"   eq. 13, one QP per robot; "centralized" is eq. 12, "off" passes û
+    mode = "decentralized"   eq. 13, one QP per robot; "centralized" is eq. 12; "off" drops the
+                             pair barriers (no collision avoidance) but keeps every limit below:
+                             speed, climb, altitude floor and ceiling, and the geofence are
+                             always on
     d_safe = 0.3             minimum distance between any two robots (3-D, altitude included)
     alpha = "linear"         class-K function α(h) = alpha_gain·h; "cubic" is alpha_gain·h³
     alpha_gain = 4.0         1/s for "linear": h shrinks at most like e^(−alpha_gain·t); a loop

@@ -156,13 +156,21 @@ class SafetyFilter:
         i, j = neighbour_pairs(pos, radii, reach)
         terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
         barrier = min_barrier(n, terms)
-        if self.config.mode == "off" or n == 0:
+        if n == 0:
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
         box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
         if centralized:
             return self._centralized(pos, u_nom, terms, box, barrier)
+        terms = self._enforced(pos, terms)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
         return self._decentralized(u_nom, terms, rows, box, barrier, fleet=True)
+
+    def _enforced(self, pos: np.ndarray, terms: PairTerms) -> PairTerms:
+        """The pair rows to enforce: none when mode is "off" (the limits stay on regardless)."""
+        if self.config.mode != "off":
+            return terms
+        none = np.zeros(0, dtype=np.intp)
+        return pair_terms(pos, none, none, self.config.d_safe, self.alpha, self.v)
 
     def filter_robot(
         self,
@@ -176,7 +184,7 @@ class SafetyFilter:
 
         position (3,), u_nominal (3,), radius: the robot's; neighbour_positions (K, 3) and
         neighbour_radii (K,): the others it knows of. Returns a FilterResult of length 1. Uses
-        eq. 13 whatever the mode, except "off", which passes û through.
+        eq. 13 whatever the mode ("off": the limits alone, no pair rows).
         """
         nb = np.asarray(neighbour_positions, dtype=float).reshape(-1, 3)
         pos, u_nom, radii = _check(
@@ -193,8 +201,7 @@ class SafetyFilter:
         i = np.zeros(len(j), dtype=np.intp)
         terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
         barrier = np.array([terms.h.min() if len(j) else np.inf])
-        if self.config.mode == "off":
-            return self._result(u_nom.copy(), barrier, np.zeros(1, dtype=np.intp), np.zeros(1))
+        terms = self._enforced(pos, terms)
         box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
         return self._decentralized(u_nom, terms, rows, box, barrier, fleet=False)
