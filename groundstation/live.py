@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from .config import Scenario, load_scenario
@@ -30,7 +31,9 @@ def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
     return scenario, scenario.mission, scenario.safety
 
 
-async def run_foreground(service: MissionService, *, table: bool) -> Supervisor:
+async def run_foreground(
+    service: MissionService, *, table: bool, on_started: Callable[[], None] | None = None
+) -> Supervisor:
     """Run ``service`` with the live table and stdin commands when on a terminal."""
     loop = asyncio.get_running_loop()
     live = None
@@ -42,6 +45,8 @@ async def run_foreground(service: MissionService, *, table: bool) -> Supervisor:
         service.options.display = lambda renderable: live.update(renderable, refresh=True)
     task = asyncio.create_task(service.run())
     await service.started.wait()
+    if on_started is not None:
+        on_started()
     interrupts = 0
 
     def interrupt() -> None:

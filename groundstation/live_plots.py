@@ -14,6 +14,7 @@ import numpy as np
 
 from .config import load_scenario
 from .configtable import ConfigError
+from .coverage.engine import evaluate
 from .plots import Panel, density_image, save_coverage_png, save_metrics_png
 
 
@@ -60,8 +61,6 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
     t = np.array([float(x) for x in times])
     H = np.array([float(r["H"]) for r in metrics])
     problem = scenario.problem
-    from .coverage.engine import evaluate
-
     H_max = evaluate(problem, pos[-1]).H_max
     extent, image = density_image(problem.domain, problem.density)
     coverage_png = run_dir / "coverage.png"

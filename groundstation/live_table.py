@@ -7,12 +7,15 @@ from collections.abc import Mapping
 
 from rich.table import Table
 
+from protocols.mavlink.stats import LinkReport
+
 from .fleet import VehicleState
 from .mission import VehicleLifecycle
 
 COLUMNS = (("sys", "right"), ("robot", "right"), ("autopilot", "left"), ("state", "left"),
-           ("mode", "left"), ("armed", "center"), ("alt m", "right"), ("link age s", "right"),
-           ("battery", "right"))  # fmt: skip
+           ("mode", "left"), ("armed", "center"), ("alt m", "right"), ("age s", "right"),
+           ("rx/s", "right"), ("tx/s", "right"), ("loss%", "right"),
+           ("batt", "right"))  # fmt: skip
 
 
 def vehicle_table(
@@ -23,6 +26,7 @@ def vehicle_table(
     vehicles: Mapping[int, VehicleState],
     lifecycles: Mapping[int, VehicleLifecycle],
     robot_of: Mapping[int, int],
+    links: Mapping[int, LinkReport | None],
 ) -> Table:
     h = "–" if math.isnan(H) else f"{H:.5f}"
     table = Table(title=f"t = {now:7.1f} s   {phase}   H = {h}   active = {active}")
@@ -43,7 +47,14 @@ def vehicle_table(
             "yes" if v.armed else "no",
             f"{v.rel_alt_m:.1f}" if v.has_position else "–",
             f"{age:.1f}",
-            f"{v.battery_pct} %" if v.battery_pct is not None else "–",
+            *_link_cells(links.get(sysid)),
+            f"{v.battery_pct}%" if v.battery_pct is not None else "–",
             style=style,
         )
     return table
+
+
+def _link_cells(report: LinkReport | None) -> tuple[str, str, str]:
+    if report is None:
+        return "–", "–", "–"
+    return f"{report.rate_in_hz:.0f}", f"{report.rate_out_hz:.0f}", f"{report.loss_pct:.1f}"

@@ -16,7 +16,7 @@ from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.link import Link
 from protocols.mavlink.router import Router
-from protocols.mavlink.stats import LinkStats
+from protocols.mavlink.stats import LinkReport, LinkStats
 
 from .fleet import Fleet, VehicleState
 
@@ -79,6 +79,18 @@ class Network:
                 self.sender.on_ack(msg, (header.srcSystem, header.srcComponent), now)
             if not known:
                 self.on_new_vehicle(vehicle, link)
+
+    def report(self, sysid: int, now: float) -> LinkReport | None:
+        """Rates in and out, loss % (sequence gaps) and age of the last message of ``sysid``."""
+        stats = self.link_stats.get(sysid)
+        source = self.router.source_of(sysid)
+        if stats is None or source is None:
+            return None
+        link = self.link_of_source.get(source)
+        seq = link.source_stats(source, sysid, 1) if link is not None else None
+        if seq is None:
+            return stats.report(now)
+        return stats.report(now, frames=seq.frames, lost=seq.seq_lost)
 
     def send(self, sysid: int, msg: MAVLinkMessage, now: float) -> bool:
         """Send to the autopilot of ``sysid`` through the link it was heard on."""

@@ -372,6 +372,7 @@ class MissionService:
             self.fleet.vehicles,
             self.supervisor.lifecycles,
             self.supervisor.robot_of,
+            {s: self.network.report(s, now) for s in self.fleet.vehicles},
         )
 
     def counters(self) -> LinkCounters:

@@ -52,19 +52,13 @@ def run(args: argparse.Namespace) -> int:
         scenario, mission, safety, options(out, args.speedup, args.control_port)
     )
 
-    async def main():
-        if args.control_port is not None:
-            asyncio.get_running_loop().call_soon(_announce, service)
-        return await run_foreground(service, table=not args.no_table)
+    def announce() -> None:
+        if service.control_address is not None:
+            host, port = service.control_address
+            print(f"operator commands: nc {host} {port}", flush=True)
 
-    supervisor = asyncio.run(main())
+    supervisor = asyncio.run(run_foreground(service, table=not args.no_table, on_started=announce))
     for t, text in service.events[-5:]:
         print(f"t={t:.1f} {text}")
     print(f"{out}: {supervisor.phase.value}; events in {out / 'events.log'}")
     return 0 if supervisor.phase is SwarmPhase.DONE else 1
-
-
-def _announce(service) -> None:
-    if service.control_address is not None:
-        host, port = service.control_address
-        print(f"operator commands: nc {host} {port}")

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .codec import LinkCounters, MAVLinkMessage, Packer
+from .codec import LinkCounters, MAVLinkMessage, Packer, SourceStats
 from .transport import Clock, StreamConnection, UdpEndpoint, UdpPeer, connect_stream
 
 log = logging.getLogger(__name__)
@@ -114,6 +114,10 @@ class Link(ABC):
     @abstractmethod
     def _write(self, source: Hashable, data: bytes) -> bool: ...
 
+    @abstractmethod
+    def source_stats(self, source: Hashable, sysid: int, compid: int) -> SourceStats | None:
+        """Frames and sequence gaps of (sysid, compid) as heard from ``source``."""
+
     def send(self, source: Hashable, msg: MAVLinkMessage) -> bool:
         data = self.packer.pack(msg)
         if data is None:
@@ -174,6 +178,11 @@ class UdpServerLink(Link):
 
     def counters(self) -> LinkCounters:
         return self.udp.counters() if self.udp is not None else LinkCounters()
+
+    def source_stats(self, source: Hashable, sysid: int, compid: int) -> SourceStats | None:
+        assert isinstance(source, tuple)
+        peer = self.udp.peers.get(source[1]) if self.udp is not None else None
+        return None if peer is None else peer.parser.sources.get((sysid, compid))
 
     async def close(self) -> None:
         if self.udp is not None:
@@ -252,6 +261,10 @@ class TcpClientLink(Link):
 
     def _peers(self) -> list[Hashable]:
         return [self.source] if self.connection is not None else []
+
+    def source_stats(self, _source: Hashable, sysid: int, compid: int) -> SourceStats | None:
+        conn = self.connection
+        return None if conn is None else conn.parser.sources.get((sysid, compid))
 
     def counters(self) -> LinkCounters:
         total = LinkCounters()
