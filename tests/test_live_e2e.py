@@ -292,6 +292,11 @@ async def test_mission_completes_safely_with_loss_and_latency(tmp_path: Path) ->
     drops = sum(flight.swarm.counters(i)["injected_drops"]["downlink"] for i in range(5))
     assert drops > 100  # the loss really happened
     assert service.counters().seq_lost > 100  # and the service saw it as sequence gaps
+    reports = [service.network.report(s, service.clock.now()) for s in range(1, 6)]
+    losses = [r.loss_pct for r in reports if r is not None]
+    log.info("link loss seen per vehicle: %s", losses)
+    assert len(losses) == 5
+    assert all(5.0 < loss < 15.0 for loss in losses)  # 10 % injected downlink loss
     assert_all_landed(flight)
 
 
