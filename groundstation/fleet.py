@@ -25,6 +25,7 @@ NEVER = -math.inf
 _REBOOT_BACKSTEP_MS = 10_000
 _MAX_REL_ALT_MM = 10_000_000
 _MAX_SPEED_CM_S = 10_000
+_MAX_PARAMS = 256
 
 
 @dataclass(slots=True)
@@ -56,6 +57,7 @@ class VehicleState:
     estimator_flags: int | None = None
     landed_state: int = MAV.MAV_LANDED_STATE_UNDEFINED
     last_text: str = ""
+    params: dict[str, float] = field(default_factory=dict)  # PARAM_VALUE echoes
     msg_seen: dict[int, float] = field(default_factory=dict)
     rejected: int = 0
 
@@ -137,6 +139,18 @@ def _statustext(v: VehicleState, m) -> bool:
     return True
 
 
+def _param_value(v: VehicleState, m) -> bool:
+    name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode("ascii", "replace")
+    value = float(m.param_value)
+    if not math.isfinite(value):
+        return False
+    name = name.rstrip("\x00")
+    if name not in v.params and len(v.params) >= _MAX_PARAMS:
+        return False  # a vehicle may not grow our memory without bound
+    v.params[name] = value
+    return True
+
+
 Handler = Callable[[VehicleState, object], bool]
 HANDLERS: dict[int, Handler] = {
     MAV.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
@@ -147,6 +161,7 @@ HANDLERS: dict[int, Handler] = {
     MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: _extended_sys_state,
     MAV.MAVLINK_MSG_ID_BATTERY_STATUS: _battery,
     MAV.MAVLINK_MSG_ID_STATUSTEXT: _statustext,
+    MAV.MAVLINK_MSG_ID_PARAM_VALUE: _param_value,
 }
 AUTOPILOT_COMPID = MAV.MAV_COMP_ID_AUTOPILOT1
 

@@ -32,6 +32,12 @@ CONFIRM_S = 3.0
 PRESTREAM_S = 1.0
 #: Landed but still armed for this long: disarm explicitly.
 DISARM_AFTER_LAND_S = 5.0
+#: The vehicle follows a velocity setpoint for at most this long without a newer one. The
+#: defaults (ArduCopter 3 s, PX4 1 s) let a stalled ground station's last command fly on for
+#: metres; at 10 Hz, 0.5 s is five setpoints in a row lost before the vehicle stops by itself.
+SETPOINT_TIMEOUT_S = 0.5
+#: Launch waits this long for the setpoint timeout to be confirmed, then goes on without it.
+PARAM_WAIT_S = 10.0
 
 
 class Phase(enum.Enum):
@@ -87,6 +93,8 @@ class VehicleLifecycle:
         self._landed_since: float | None = None
         self._problem: str | None = "no telemetry yet"
         self._return_spec: tuple | None = None
+        self._param_sent_at = -1e18
+        self._param_ok = False
 
     # -- queries -------------------------------------------------------------------------------
     @property
@@ -118,8 +126,13 @@ class VehicleLifecycle:
         return self.phase.value
 
     # -- operator actions ----------------------------------------------------------------------
+    @property
+    def configured(self) -> bool:
+        """The setpoint timeout was confirmed (or given up on after PARAM_WAIT_S)."""
+        return self._param_ok
+
     def launch(self, now: float) -> None:
-        if self.phase is Phase.READY:
+        if self.phase is Phase.READY and self._param_ok:
             self._enter(Phase.LAUNCHING, now)
             self._step, self._step_since = 0, now
 
@@ -139,6 +152,8 @@ class VehicleLifecycle:
     def step(self, now: float, state: VehicleState, sender: CommandSender) -> list[MAVLinkMessage]:
         """Advance on the latest ``state``; returns extra messages to send (stream fallbacks)."""
         out = self.streams.poll(now, state.seen, sender)
+        if not self._param_ok:
+            out += self._configure(now, state)
         phase = self.phase
         if phase is Phase.WAIT_HEALTHY:
             self._wait_healthy(now, state)
@@ -152,6 +167,32 @@ class VehicleLifecycle:
         elif phase is Phase.RETURNING:
             self._returning(now, state, sender)
         return out
+
+    def _configure(self, now: float, state: VehicleState) -> list[MAVLinkMessage]:
+        """PARAM_SET of the setpoint timeout until the vehicle echoes it (or PARAM_WAIT_S)."""
+        name = self.autopilot.setpoint_timeout_param
+        value = state.params.get(name)
+        if value is not None and abs(value - SETPOINT_TIMEOUT_S) < 1e-3:
+            self._param_ok = True
+            self.events.append(f"vehicle {self.sysid}: {name} = {SETPOINT_TIMEOUT_S:g} s")
+            return []
+        if now - self.phase_since > PARAM_WAIT_S and self.phase is not Phase.WAIT_HEALTHY:
+            self._param_ok = True
+            self.events.append(f"vehicle {self.sysid}: could not set {name} (now {value}): "
+                               "flying with the vehicle's own setpoint timeout")  # fmt: skip
+            return []
+        if now - self._param_sent_at < RETRY_S:
+            return []
+        self._param_sent_at = now
+        return [
+            MAV.MAVLink_param_set_message(
+                self.sysid,
+                self.target[1],
+                name.encode(),
+                SETPOINT_TIMEOUT_S,
+                MAV.MAV_PARAM_TYPE_REAL32,
+            )
+        ]
 
     def _wait_healthy(self, now: float, state: VehicleState) -> None:
         problem = self.autopilot.health_problem(state)

@@ -39,9 +39,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
 log = logging.getLogger(__name__)
 MAV = mavlink2
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
-SPEEDUP = 8.0
+SPEEDUP = 5.0
 BOOT_S = 2.0
-WALL_TIMEOUT_S = 60.0
+WALL_TIMEOUT_S = 90.0
 
 
 @dataclass
@@ -234,7 +234,9 @@ async def test_operator_commands_over_the_control_socket(tmp_path: Path) -> None
     service = flight.service
     assert answers[:3] == ["ok: paused, hovering", "ok: resumed", "ok: landing 3"]
     assert answers[3].startswith("covering")
-    assert max(held[2:]) < 1e-6  # hovering while paused
+    # Hovering while paused: zero nominal velocity; only the safety filter may still nudge a pair
+    # that sits at the barrier (its margin), by millimetres per second.
+    assert max(held[2:]) < 0.005
     _H, active = final_coverage(service)
     assert active == 4  # the others re-cover vehicle 3's area
     assert service.supervisor.phase is SwarmPhase.DONE

@@ -27,6 +27,7 @@ def healthy_state(sysid: int = 1) -> VehicleState:
     v.estimator_flags = GOOD_EKF
     v.position_at = 0.0
     v.landed_state = MAV.MAV_LANDED_STATE_ON_GROUND
+    v.params.update(GUID_TIMEOUT=0.5, COM_OF_LOSS_T=0.5)  # as echoed by PARAM_VALUE
     return v
 
 
@@ -77,6 +78,25 @@ def test_waits_for_prearm_and_ekf_position_before_launching() -> None:
     h.tick()
     assert h.life.phase is Phase.READY
     h.life.launch(h.t)
+    assert h.life.phase is Phase.LAUNCHING
+
+
+def test_setpoint_timeout_is_set_before_launch() -> None:
+    h = Harness(ArduPilot())
+    h.state.params.clear()
+    out = h.life.step(0.1, h.state, h.sender)
+    (param,) = [m for m in out if m.get_type() == "PARAM_SET"]
+    assert param.param_id == "GUID_TIMEOUT"
+    assert param.param_value == 0.5
+    assert h.life.step(0.5, h.state, h.sender) == []  # resent once per RETRY_S
+    assert [m.get_type() for m in h.life.step(1.2, h.state, h.sender)] == ["PARAM_SET"]
+    assert h.life.phase is Phase.READY
+    h.life.launch(1.2)
+    assert h.life.phase is Phase.READY  # not before the timeout is confirmed
+    h.state.params["GUID_TIMEOUT"] = 0.5
+    h.life.step(1.3, h.state, h.sender)
+    assert h.life.configured
+    h.life.launch(1.3)
     assert h.life.phase is Phase.LAUNCHING
 
 

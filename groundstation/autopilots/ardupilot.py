@@ -25,6 +25,7 @@ class ArduPilot(Autopilot):
     # ArduCopter takes off only armed and in GUIDED (or LOITER/POSHOLD), and follows velocity
     # setpoints once the takeoff has completed.
     launch_steps = (LaunchStep.SET_OFFBOARD, LaunchStep.ARM, LaunchStep.TAKEOFF)
+    setpoint_timeout_param = "GUID_TIMEOUT"  # default 3 s
 
     def mode_name(self, custom_mode: int) -> str:
         return _MODE_NAMES.get(custom_mode, f"MODE_{custom_mode}")

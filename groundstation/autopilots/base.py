@@ -37,6 +37,8 @@ class Autopilot(ABC):
     autopilot_id: ClassVar[int]
     name: ClassVar[str]
     launch_steps: ClassVar[tuple[LaunchStep, ...]]
+    #: The parameter bounding how long the vehicle follows a velocity setpoint with no newer one.
+    setpoint_timeout_param: ClassVar[str]
     registry: ClassVar[dict[int, type[Autopilot]]] = {}
 
     def __init_subclass__(cls, **kwargs) -> None:

@@ -27,6 +27,7 @@ class PX4(Autopilot):
     # setpoints arrive (> 2 Hz, about 1 s of them first), and left after COM_OF_LOSS_T.
     launch_steps = (LaunchStep.ARM, LaunchStep.TAKEOFF, LaunchStep.PRESTREAM,
                     LaunchStep.SET_OFFBOARD)  # fmt: skip
+    setpoint_timeout_param = "COM_OF_LOSS_T"  # default 1 s, then it leaves OFFBOARD
 
     def mode_name(self, custom_mode: int) -> str:
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
