@@ -30,7 +30,7 @@ from .safety import SafetyConfig, SafetyFilter
 #: Staging: proportional gain toward the start position, 1/s (speed limits apply after it).
 STAGE_GAIN = 0.5
 #: A vehicle's z is floored here for the coverage evaluation (domain units; Assumption 1, z > 0).
-_Z_EVAL_FLOOR = 1e-3
+Z_EVAL_FLOOR = 1e-3
 
 
 class Mode(enum.Enum):
@@ -119,7 +119,7 @@ class ControlLoop:
         fresh = health == Health.FRESH
         pos = snap.pos_domain[inside]
         pos_eval = pos.copy()
-        pos_eval[:, 2] = np.maximum(pos_eval[:, 2], _Z_EVAL_FLOOR)
+        pos_eval[:, 2] = np.maximum(pos_eval[:, 2], Z_EVAL_FLOOR)
         H = np.nan
         u_nom = np.zeros_like(pos)
         if len(pos):
@@ -145,7 +145,9 @@ class ControlLoop:
             finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
             min_h = float(finite_h.min()) + self._h_offset if len(finite_h) else np.inf
         speed_max = float(np.max(np.linalg.norm(u[health == Health.FRESH], axis=1), initial=0.0))
-        vel = self._limit(self.frame.vel_ned_from_domain(u))
+        vel = limit_vel_ned(
+            self.frame.vel_ned_from_domain(u), self.max_speed_m_s, self.max_climb_m_s
+        )
         bad = ~np.all(np.isfinite(vel), axis=1)
         vel[bad] = 0.0
         u[bad] = 0.0
@@ -167,15 +169,15 @@ class ControlLoop:
             nonfinite=int(bad.sum()),
         )
 
-    def _limit(self, vel_ned: np.ndarray) -> np.ndarray:
-        horizontal = np.linalg.norm(vel_ned[:, :2], axis=1)
-        scale = np.where(
-            horizontal > self.max_speed_m_s, self.max_speed_m_s / np.maximum(horizontal, 1e-12), 1.0
-        )
-        out = vel_ned.copy()
-        out[:, :2] *= scale[:, None]
-        out[:, 2] = np.clip(out[:, 2], -self.max_climb_m_s, self.max_climb_m_s)
-        return out
+
+def limit_vel_ned(vel_ned: np.ndarray, max_speed_m_s: float, max_climb_m_s: float) -> np.ndarray:
+    """(N, 3) NED m/s with the horizontal speed and the climb rate clipped to the limits."""
+    horizontal = np.linalg.norm(vel_ned[:, :2], axis=1)
+    scale = np.where(horizontal > max_speed_m_s, max_speed_m_s / np.maximum(horizontal, 1e-12), 1.0)
+    out = vel_ned.copy()
+    out[:, :2] *= scale[:, None]
+    out[:, 2] = np.clip(out[:, 2], -max_climb_m_s, max_climb_m_s)
+    return out
 
 
 def vehicle_step(
@@ -194,7 +196,7 @@ def vehicle_step(
     own = np.reshape(np.asarray(position, dtype=float), (1, 3))
     nb = np.asarray(neighbours, dtype=float).reshape(-1, 3)
     pos = np.vstack([own, nb])
-    pos[:, 2] = np.maximum(pos[:, 2], _Z_EVAL_FLOOR)
+    pos[:, 2] = np.maximum(pos[:, 2], Z_EVAL_FLOOR)
     u_nominal = evaluate(problem, pos).u_nominal[0]
     radii = problem.radius(pos[:, 2])
     result = safety_filter.filter_robot(pos[0], u_nominal, radii[0], pos[1:], radii[1:])

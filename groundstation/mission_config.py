@@ -22,6 +22,8 @@
     converge_hold_s = 5.0          # ... for this long
     max_coverage_s = 600.0         # then land anyway
     end = "land"                   # after convergence: "land", "rtl" or "hover" (wait for operator)
+    [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config)
+    [mission.agent]                # optional: staleness rules of `groundstation agent`
 
 Times are in seconds of mission time.
 """
@@ -32,6 +34,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.bus.config import BusConfig, parse_bus
+
+from .agent.config import AGENT_DEFAULTS, AgentConfig, parse_agent
 from .configtable import ConfigError, Table, check_number
 
 ON_FAILURE = ("continue", "abort")
@@ -63,6 +68,8 @@ class MissionConfig:
     converge_hold_s: float
     max_coverage_s: float
     end: str
+    bus: BusConfig | None = None  # [mission.bus]
+    agent: AgentConfig = AGENT_DEFAULTS  # [mission.agent]
 
     @property
     def period_s(self) -> float:
@@ -151,6 +158,8 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         converge_hold_s=table.number("converge_hold_s", 5.0, ge=0.0),
         max_coverage_s=table.number("max_coverage_s", 600.0, gt=0.0),
         end=table.string("end", "land", choices=END_ACTIONS),
+        bus=parse_bus(table.table("bus")) if table.has("bus") else None,
+        agent=parse_agent(table.table("agent")),
     )
     table.finish()
     return config

@@ -1,21 +1,23 @@
 """Binary payloads of the distributed bus: fixed layout, little-endian, validated on decode.
 
-`VehicleState` (58 bytes):
+`VehicleState` (59 bytes):
 
     offset  size  field
     0       2     magic b"SW"
-    2       1     version (1)
+    2       1     version (2)
     3       1     phase (see `Phase`)
-    4       2     sysid (u16)
-    6       4     boot id (u32): random per agent start, so a restarted agent's sequence
+    4       1     flags (see `Flag`)
+    5       2     sysid (u16)
+    7       4     boot id (u32): random per agent start, so a restarted agent's sequence
                   numbers are not mistaken for stale ones
-    10      4     seq (u32), +1 per message from one boot
-    14      8     stamp_ns (i64): sender's UNIX time in ns
-    22      24    pos_enu_m: x east, y north, z up (3 × f64), in the mission frame
-    46      12    vel_enu_mps (3 × f32)
+    11      4     seq (u32), +1 per message from one boot
+    15      8     stamp_ns (i64): sender's UNIX time in ns when the position was measured
+                  (received from the vehicle), not when it was sent
+    23      24    pos_enu_m: x east, y north, z up (3 × f64), in the mission frame
+    47      12    vel_enu_mps (3 × f32): the vehicle's measured velocity
 
-Anything else (wrong size, magic, version, a non-finite number, a phase out of range) raises
-`PayloadError`, which receivers count and drop.
+Anything else (wrong size, magic, version, a non-finite number, a phase or flag out of range)
+raises `PayloadError`, which receivers count and drop.
 """
 
 from __future__ import annotations
@@ -23,11 +25,11 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 MAGIC = b"SW"
-VERSION = 1
-_STATE = struct.Struct("<2sBBHIIq3d3f")
+VERSION = 2
+_STATE = struct.Struct("<2sBBBHIIq3d3f")
 
 
 class PayloadError(ValueError):
@@ -35,16 +37,32 @@ class PayloadError(ValueError):
 
 
 class Phase(IntEnum):
-    """Where a vehicle is in its mission; only COVERING vehicles take part in the coverage."""
+    """Where a vehicle is in its mission, in flight order."""
 
-    IDLE = 0
-    PREPARING = 1
+    IDLE = 0  # on the ground; the mission has not started (or the vehicle is not healthy yet)
+    PREPARING = 1  # on the ground, launching: mode, arming
     TAKING_OFF = 2
-    COVERING = 3
-    HOLDING = 4
-    LANDING = 5
-    LANDED = 6
-    FAILED = 7
+    AIRBORNE = 3  # at its takeoff altitude, waiting for the rest of the team
+    STAGING = 4  # flying to its start position
+    STAGED = 5  # at its start position, waiting for the team
+    COVERING = 6  # the paper's controller
+    HOLDING = 7  # paused by the operator, hovering
+    LANDING = 8  # managed descent, LAND or RTL
+    LANDED = 9
+    FAILED = 10
+
+
+class Flag(IntFlag):
+    NONE = 0
+    #: Its filtered speed has stayed below converge_speed for converge_hold_s.
+    SETTLED = 1
+    #: The swarm's mission is ending (converged, operator land/rtl): whoever sees it ends too.
+    ENDING = 2
+    #: ... by RTL rather than by landing where it is.
+    RTL = 4
+
+
+_FLAG_MASK = int(Flag.SETTLED | Flag.ENDING | Flag.RTL)
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,12 +74,14 @@ class VehicleState:
     phase: Phase
     pos_enu_m: tuple[float, float, float]
     vel_enu_mps: tuple[float, float, float]
+    flags: Flag = Flag.NONE
 
     def encode(self) -> bytes:
         return _STATE.pack(
             MAGIC,
             VERSION,
             int(self.phase),
+            int(self.flags),
             self.sysid,
             self.boot_id,
             self.seq,
@@ -74,16 +94,27 @@ class VehicleState:
     def decode(cls, data: bytes) -> VehicleState:
         if len(data) != _STATE.size:
             raise PayloadError(f"state payload of {len(data)} bytes, expected {_STATE.size}")
-        magic, version, phase, sysid, boot, seq, stamp, *numbers = _STATE.unpack(data)
+        magic, version, phase, flags, sysid, boot, seq, stamp, *numbers = _STATE.unpack(data)
         if magic != MAGIC or version != VERSION:
             raise PayloadError(f"not a version-{VERSION} state payload")
         if phase not in Phase._value2member_map_:
             raise PayloadError(f"unknown phase {phase}")
+        if flags & ~_FLAG_MASK:
+            raise PayloadError(f"unknown flags {flags:#x}")
         if not all(math.isfinite(v) for v in numbers):
             raise PayloadError("non-finite position or velocity")
         if sysid == 0:
             raise PayloadError("system id 0 is not a vehicle")
-        return cls(sysid, boot, seq, stamp, Phase(phase), tuple(numbers[:3]), tuple(numbers[3:]))
+        return cls(
+            sysid,
+            boot,
+            seq,
+            stamp,
+            Phase(phase),
+            tuple(numbers[:3]),
+            tuple(numbers[3:]),
+            Flag(flags),
+        )
 
 
 STATE_SIZE = _STATE.size

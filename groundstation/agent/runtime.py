@@ -1,0 +1,476 @@
+"""The agent's asyncio adapter: one vehicle over MAVLink, the team over Zenoh.
+
+Data flows one way: link -> network (router, fleet) -> coordinator (lifecycle, team phase) and
+controller (own state + neighbours -> coverage -> eq. 13 -> NED m/s) -> link; after each tick the
+state goes out on the bus. Bus samples arrive on Zenoh's threads and are handed to the event loop
+(`loop.call_soon_threadsafe`), so every core runs on one thread.
+
+The tick is phase-locked to the vehicle's telemetry, as in the central service: it runs when a
+new position has arrived (at least half a period after the last tick), or one period after the
+last tick at the latest. The state is published right after the setpoint, stamped with the time
+its position was measured, so a neighbour's view is that old plus the bus latency.
+
+Subscriptions follow the vehicle: it hears the 3 × 3 cells (of `cell_m` metres, at least the
+largest distance at which another vehicle can be a neighbour) around its own, re-subscribing when
+it changes cell, new cells first. Operator commands arrive on the mission's command queryable;
+every agent answers for itself ({"sysid", "answer"}); a command with {"sysid": N} is answered by
+vehicle N only.
+
+Fault injection for tests (`AgentOptions.faults`): received states pass a seeded
+`sim_vehicle.faults.LinkShaper` (loss, delay, jitter) before they reach the neighbour table.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import secrets
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from protocols.bus import keys
+from protocols.bus.config import BusConfig
+from protocols.bus.payload import Phase, VehicleState
+from protocols.bus.session import open_session
+from protocols.mavlink.commands import CommandSender
+from protocols.mavlink.link import GCS_SYSID, Endpoint, Link, gcs_heartbeat, open_link
+from sim_vehicle.faults import Direction, LinkFaults, LinkShaper
+
+from ..config import Scenario
+from ..fleet import Fleet
+from ..fleet import VehicleState as FleetVehicle
+from ..frames import MissionFrame
+from ..mission import Phase as LifePhase
+from ..mission_config import MissionConfig
+from ..network import Network
+from ..safety import SafetyConfig
+from ..service import MissionClock
+from .controller import AgentController, AgentStep
+from .coordinator import AgentCoordinator
+from .neighbours import NeighbourTable, StampClock
+from .reach import cell_size_m
+
+log = logging.getLogger(__name__)
+MAV = mavlink2
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
+VELOCITY_ONLY_MASK = 0x0DC7
+STATUS_PERIOD_S = 1.0
+
+
+@dataclass
+class AgentOptions:
+    speedup: float = 1.0
+    #: Only this system id on the link is ours (default: the first vehicle heard).
+    sysid: int | None = None
+    faults: LinkFaults = field(default_factory=LinkFaults)
+    fault_seed: int = 0
+    out_dir: Path | None = None
+
+
+@dataclass
+class AgentStats:
+    ticks: int = 0
+    published: int = 0
+    received: int = 0
+    injected_drops: int = 0
+    overruns: int = 0
+    resubscriptions: int = 0
+    compute_ms: list[float] = field(default_factory=list)
+
+
+def mission_name(scenario: Scenario, bus: BusConfig) -> str:
+    return bus.name if bus.name is not None else keys.mission_name_of(scenario.path.stem)
+
+
+class Agent:
+    """Flies one vehicle of a scenario's mission as a member of the team on the bus."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        mission: MissionConfig,
+        safety: SafetyConfig,
+        endpoint: Endpoint,
+        robot: int,
+        bus: BusConfig,
+        options: AgentOptions,
+    ) -> None:
+        self.scenario = scenario
+        self.config = mission
+        self.safety = safety
+        self.endpoint = endpoint
+        self.robot = robot
+        self.bus = bus
+        self.options = options
+        self.mission = mission_name(scenario, bus)
+        self.frame = MissionFrame(*mission.origin, mission.scale)
+        self.cell_m = (
+            bus.cell_m if bus.cell_m is not None else cell_size_m(scenario, mission, safety)
+        )
+        self.boot_id = secrets.randbits(32)
+        self.fleet = Fleet(self.frame)
+        self.sender = CommandSender(own_sysid=GCS_SYSID)
+        self.network = Network(
+            self.fleet,
+            self.sender,
+            rebind_after_s=max(5.0, mission.lost_after_s),
+            on_new_vehicle=self._new_vehicle,
+            on_position=self._position_in,
+        )
+        self.stats = AgentStats()
+        self.events: list[tuple[float, str]] = []
+        self.sysid: int | None = options.sysid
+        self.link: Link | None = None
+        self.last_step: AgentStep | None = None
+        self.started = asyncio.Event()
+        self._position = asyncio.Event()
+        self._seq = 0
+        self._cell: keys.Cell | None = None
+        self._subscribers: dict[keys.Cell, object] = {}
+        self._publisher = None
+        self._shaper = LinkShaper(options.faults, np.random.default_rng(options.fault_seed))
+        self._recorder = None
+        self._status = None
+        self._everyone_in_view = False
+        d = scenario.problem.domain
+        corners = self.frame.enu_from_domain(np.array([[d.x_min, d.y_min], [d.x_max, d.y_max]]))
+        self._domain_cells = [keys.cell_of(x, y, self.cell_m) for x, y in corners]
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    async def run(self) -> int:
+        """Fly until the vehicle is down; exit status 0 if it landed, 1 if it failed."""
+        loop = self._loop = asyncio.get_running_loop()
+        self.clock = MissionClock(self.options.speedup)
+        now = self.clock.now()
+        self.stamps = StampClock(time.time_ns(), now, self.options.speedup)
+        cfg = self.config
+        self.coordinator = AgentCoordinator(
+            cfg, self.robot, self.scenario.positions[self.robot], now, z_floor=self.safety.z_min
+        )
+        self.controller = AgentController(
+            self.scenario.problem,
+            self.safety,
+            self.frame,
+            cfg.agent,
+            period_s=cfg.period_s,
+            stale_after_s=cfg.stale_after_s,
+            margin_m=cfg.tracking_margin_m,
+        )
+        self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
+        self.session = await loop.run_in_executor(None, open_session, self.bus)
+        tasks: list[asyncio.Task] = []
+        try:
+            self._queryable = self.session.declare_queryable(
+                keys.all_commands(self.mission),
+                lambda query: loop.call_soon_threadsafe(self._on_query, query),
+            )
+            self.link = open_link(self.endpoint, self.network.on_messages, clock=self.clock.now)
+            await self.link.start()
+            if self.options.out_dir is not None:
+                from ..live_recorder import LiveRecorder
+
+                self._recorder = LiveRecorder(self.options.out_dir, self.scenario.path)
+            self._event(now, f"agent up: robot {self.robot}, {self.endpoint}, bus "
+                        f"{self.bus.mode} as mission {self.mission!r} (cell {self.cell_m:g} m, "
+                        f"boot {self.boot_id:#010x}, faults {self.options.faults})")  # fmt: skip
+            self.started.set()
+            tasks.append(asyncio.create_task(self._heartbeats(), name="gcs heartbeat"))
+            tasks.append(asyncio.create_task(self._statuses(), name="status"))
+            await self._control()
+        finally:
+            for task in tasks:
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+            if self.link is not None:
+                await self.link.close()
+            self.session.close()
+            if self._recorder is not None:
+                self._recorder.close()
+        life = self.coordinator.lifecycle
+        return 0 if life is not None and life.phase is LifePhase.LANDED else 1
+
+    def land_now(self) -> None:
+        """Land this agent's vehicle (an interrupt): the operator's `land` for it alone."""
+        self.coordinator.command("land", self.clock.now(), self.sender, only_this=True)
+
+    # -- MAVLink side ---------------------------------------------------------------------------
+    def _new_vehicle(self, vehicle: FleetVehicle, _link: Link) -> None:
+        if self.sysid is None:
+            self.sysid = vehicle.sysid
+        if vehicle.sysid != self.sysid:
+            self._event(self.clock.now(), f"system {vehicle.sysid}: not ours, ignored")
+            return
+        self.table.own_sysid = vehicle.sysid
+        self._status = self.session.declare_publisher(keys.status_key(self.mission, vehicle.sysid))
+        self._event(self.clock.now(), f"vehicle {vehicle.sysid} on {self.endpoint}")
+
+    def _position_in(self, vehicle: FleetVehicle) -> None:
+        if vehicle.sysid == self.sysid:
+            self._position.set()
+
+    def _send(self, msg) -> None:
+        if self.sysid is not None:
+            self.network.send(self.sysid, msg, self.clock.now())
+
+    def _flush_commands(self, now: float) -> None:
+        for (sysid, _compid), msg in self.sender.poll(now):
+            if sysid == self.sysid:
+                self._send(msg)
+
+    async def _heartbeats(self) -> None:
+        beat = gcs_heartbeat()
+        k = 0
+        while True:
+            if self.link is not None:
+                self.link.broadcast(beat)
+            k += 1
+            await self._sleep_until(k * 1.0)
+
+    async def _sleep_until(self, mission_s: float) -> None:
+        delay = self.clock.wall_of(mission_s) - self._loop.time()
+        await asyncio.sleep(max(0.0, delay))
+
+    # -- the control tick -----------------------------------------------------------------------
+    async def _control(self) -> None:
+        period = self.config.period_s
+        last = self.clock.now()
+        while not self.coordinator.finished(self.clock.now()):
+            await self._sleep_until(last + 0.5 * period)
+            if not self._position.is_set():
+                delay = self.clock.wall_of(last + period) - self._loop.time()
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._position.wait(), max(0.0, delay))
+            self._position.clear()
+            now = self.clock.now()
+            if now > last + 2.0 * period:
+                self.stats.overruns += 1
+            last = now
+            self._tick(now)
+
+    def _tick(self, now: float) -> None:
+        vehicle = self.fleet.vehicles.get(self.sysid) if self.sysid is not None else None
+        if vehicle is None:
+            return
+        t0 = time.perf_counter()
+        coord, cfg = self.coordinator, self.config
+        if coord.attach(vehicle, now):
+            self._drain_events(now)
+        self.table.expire(now)
+        team = self.table.view(now)
+        if now - vehicle.last_rx <= cfg.lost_after_s:
+            everyone = self._everyone_in_view
+            for msg in coord.step(now, vehicle, team, self.sender, everyone_in_view=everyone):
+                self._send(msg)
+        snap = self.fleet.snapshot(now, [self.sysid])
+        pos = snap.pos_domain[0]
+        known = bool(np.all(np.isfinite(pos)))
+        control = coord.control()
+        if control.send and known:
+            own_fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s)
+            step = self.controller.step(
+                pos, own_fresh, team, control.mode, control.target, control.descend, coord.z_land
+            )
+            self._send(self._setpoint(step.vel_ned, now))
+            coord.observe(now, step, pos, team, self.sender)
+            self.last_step = step
+            self._record(now, pos, step, control.mode.value)
+        if known:
+            self._publish(vehicle, pos)
+            self._follow_cells(pos)
+        self._flush_commands(now)
+        self.stats.ticks += 1
+        self.stats.compute_ms.append(1e3 * (time.perf_counter() - t0))
+        self._drain_events(now)
+
+    def _setpoint(self, vel_ned: np.ndarray, now: float):
+        vn, ve, vd = (float(x) for x in vel_ned)
+        return MAV.MAVLink_set_position_target_local_ned_message(
+            int(now * 1000) & 0xFFFFFFFF, self.sysid, MAV.MAV_COMP_ID_AUTOPILOT1,
+            MAV.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+
+    def _record(self, now: float, pos: np.ndarray, step: AgentStep, mode: str) -> None:
+        rec = self._recorder
+        if rec is None:
+            return
+        rec.setpoint_rows(now, np.array([self.sysid]), [self.robot], np.array([0]),
+                          pos[None], step.u_domain[None], step.vel_ned[None])  # fmt: skip
+        min_h = step.min_distance**2 - self.safety.d_safe**2
+        rec.metrics_row(now, step.H_local, min_h, len(step.coverage) + 1, math.nan,
+                        self.stats.compute_ms[-1] if self.stats.compute_ms else math.nan,
+                        mode, self.coordinator.phase.name.lower())  # fmt: skip
+
+    # -- bus side -------------------------------------------------------------------------------
+    def _publish(self, vehicle: FleetVehicle, pos_domain: np.ndarray) -> None:
+        pos = self.frame.enu_from_domain(pos_domain)
+        cell = keys.cell_of(pos[0], pos[1], self.cell_m)
+        if cell != self._cell or self._publisher is None:
+            if self._publisher is not None:
+                self._publisher.undeclare()
+            self._publisher = self.session.declare_publisher(
+                keys.state_key(self.mission, self.sysid, cell)
+            )
+        vn, ve, vd = (v / 100.0 for v in vehicle.vel_ned_cm_s)
+        self._seq += 1
+        state = VehicleState(
+            sysid=self.sysid,
+            boot_id=self.boot_id,
+            seq=self._seq & 0xFFFFFFFF,
+            stamp_ns=self.stamps.unix_of(vehicle.position_at),
+            phase=self.coordinator.phase,
+            pos_enu_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+            vel_enu_mps=(ve, vn, -vd),
+            flags=self.coordinator.flags,
+        )
+        self._publisher.put(state.encode())
+        self.stats.published += 1
+
+    def _follow_cells(self, pos_domain: np.ndarray) -> None:
+        x, y, _ = self.frame.enu_from_domain(pos_domain)
+        cell = keys.cell_of(x, y, self.cell_m)
+        if cell == self._cell:
+            return
+        self._cell = cell
+        wanted = keys.cells_around(cell)
+        loop = self._loop
+        for c in wanted:
+            if c not in self._subscribers:
+                self._subscribers[c] = self.session.declare_subscriber(
+                    keys.cell_states(self.mission, c),
+                    lambda sample: loop.call_soon_threadsafe(
+                        self._on_state, sample.payload.to_bytes()
+                    ),
+                )
+        for c in [c for c in self._subscribers if c not in wanted]:
+            self._subscribers.pop(c).undeclare()
+        self.stats.resubscriptions += 1
+        (x0, y0), (x1, y1) = self._domain_cells
+        self._everyone_in_view = (
+            x0 >= cell[0] - 1 and x1 <= cell[0] + 1 and (y0 >= cell[1] - 1 and y1 <= cell[1] + 1)
+        )
+
+    def _on_state(self, data: bytes) -> None:
+        self.stats.received += 1
+        if not self.options.faults.active:
+            self.table.ingest(data, self.clock.now())
+            return
+        now = self.clock.now()
+        release = self._shaper.admit(Direction.DOWNLINK, now)
+        if release is None:
+            self.stats.injected_drops += 1
+            return
+        delay = self.clock.wall_of(release) - self._loop.time()
+        self._loop.call_later(max(0.0, delay), self._ingest_now, data)
+
+    def _ingest_now(self, data: bytes) -> None:
+        self.table.ingest(data, self.clock.now())
+
+    def _on_query(self, query) -> None:
+        with query:
+            verb = keys.verb_of_command_key(str(query.key_expr))
+            try:
+                target = target_sysid(query.payload)
+            except ValueError as err:
+                query.reply_err(json.dumps({"sysid": self.sysid, "error": str(err)}))
+                return
+            if verb is None or (target is not None and target != self.sysid):
+                return
+            now = self.clock.now()
+            answer = self.coordinator.command(verb, now, self.sender, only_this=target is not None)
+            self._flush_commands(now)
+            self._drain_events(now)
+            reply = {"sysid": self.sysid, "robot": self.robot, "answer": answer}
+            query.reply(query.key_expr, json.dumps(reply))
+
+    async def _statuses(self) -> None:
+        k = 0
+        while True:
+            k += 1
+            await self._sleep_until(k * STATUS_PERIOD_S)
+            if self._status is not None:
+                self._status.put(json.dumps(self.status()))
+
+    def status(self) -> dict:
+        """What a dashboard (or a test) reads on the status key."""
+        step = self.last_step
+        compute = self.stats.compute_ms[-200:]
+        return {
+            "t": round(self.clock.now(), 3),
+            "sysid": self.sysid,
+            "robot": self.robot,
+            "boot_id": self.boot_id,
+            "phase": self.coordinator.phase.name.lower(),
+            "describe": self.coordinator.describe(),
+            "coverage": list(step.coverage) if step else [],
+            "obstacles": list(step.obstacles) if step else [],
+            "ghosts": list(step.ghosts) if step else [],
+            "fresh": self._fresh_ids(),
+            "H_local": None if step is None or math.isnan(step.H_local) else step.H_local,
+            "speed": float(np.linalg.norm(step.u_domain)) if step else None,
+            "settled": self.coordinator.settled,
+            "cells": len(self._subscribers),
+            "heard": sorted(self.table.entries),
+            "ticks": self.stats.ticks,
+            "overruns": self.stats.overruns,
+            "published": self.stats.published,
+            "received": self.stats.received,
+            "injected_drops": self.stats.injected_drops,
+            "compute_ms_p50": float(np.median(compute)) if compute else None,
+            "neighbours": self.table.counters.as_dict(),
+            "link": self.link.counters().as_dict() if self.link is not None else {},
+        }
+
+    def _fresh_ids(self) -> list[int]:
+        now = self.clock.now()
+        stale = self.config.stale_after_s
+        return sorted(s for s, n in self.table.entries.items() if now - n.seen_at <= stale)
+
+    # -- events ---------------------------------------------------------------------------------
+    def _event(self, now: float, text: str) -> None:
+        self.events.append((now, text))
+        log.info("t=%.2f [robot %d] %s", now, self.robot, text)
+        if self._recorder is not None:
+            self._recorder.event(now, text)
+
+    def _drain_events(self, now: float) -> None:
+        for text in self.coordinator.events:
+            self._event(now, text)
+        self.coordinator.events.clear()
+        for text in self.table.events:
+            self._event(now, text)
+        self.table.events.clear()
+        for route_event in self.network.router.drain_events():
+            self._event(now, route_event.describe())
+
+
+def target_sysid(payload) -> int | None:
+    """The N of a command's {"sysid": N} payload; None without one; ValueError if malformed.
+
+    A malformed payload is refused rather than read as "everyone": `land` meant for one vehicle
+    must never land the swarm."""
+    data = payload.to_bytes() if payload is not None else b""
+    if not data.strip():
+        return None
+    try:
+        body = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        raise ValueError("the payload is not JSON") from None
+    if not isinstance(body, dict) or set(body) - {"sysid"}:
+        raise ValueError('the payload must be {} or {"sysid": N}')
+    sysid = body.get("sysid")
+    if sysid is None:
+        return None
+    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 65535:
+        raise ValueError(f"sysid must be an integer 1..65535, got {sysid!r}")
+    return sysid
+
+
+__all__ = ["Agent", "AgentOptions", "Phase"]

@@ -1,0 +1,59 @@
+"""Send an operator command to a mission over the bus and print every answer.
+
+COMMAND is start, pause, resume, land, rtl or status; --sysid N addresses one vehicle (`land`
+then lands it alone and the others re-cover its area). Every agent, or the central service,
+answers for itself, one JSON line each. Exit status 0 if at least one answer came back within
+--timeout, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from .simulate import _positive
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from protocols.bus.keys import COMMANDS
+
+    parser.add_argument("scenario", type=Path, metavar="MISSION.toml")
+    parser.add_argument("command", choices=COMMANDS)
+    parser.add_argument("--sysid", type=int, metavar="N", help="only this vehicle")
+    parser.add_argument("--mode", choices=("peer", "client"), help="override [mission.bus] mode")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT")
+    parser.add_argument("--no-multicast", action="store_true")
+    parser.add_argument("--expect", type=int, metavar="N", help="agents that must answer")
+    parser.add_argument("--timeout", type=_positive, default=5.0, metavar="S", help="(default 5)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+
+    from protocols.bus.config import BusConfig, check_endpoint
+    from protocols.bus.query import answered, send_command
+
+    from ..agent.runtime import mission_name
+    from ..live import load_live
+
+    scenario, mission, _ = load_live(args.scenario)
+    bus = mission.bus or BusConfig()
+    # A command line tool never listens: it is a peer (or client) that connects.
+    changes: dict = {"listen": ()}
+    if args.mode:
+        changes["mode"] = args.mode
+    if args.connect:
+        changes["connect"] = tuple(check_endpoint(v, "--connect") for v in args.connect)
+    if args.no_multicast:
+        changes["multicast"] = False
+    if bus.mode == "router" and not args.mode:
+        changes["mode"] = "peer"
+    bus = dataclasses.replace(bus, **changes)
+    body = {"sysid": args.sysid} if args.sysid is not None else None
+    expect = args.expect or (1 if args.sysid is not None else mission.count)
+    name = mission_name(scenario, bus)
+    answers = send_command(bus, name, args.command, body, args.timeout, expect)
+    for answer in answers:
+        print(json.dumps(answer))
+    return 0 if answered(answers, expect) else 1

@@ -1,0 +1,88 @@
+"""Operator commands over the bus: a query on `swarm/<mission>/command/<verb>`, every answer back.
+
+Each agent (or the central service) that takes the command answers with one JSON object
+({"sysid", "answer"} from an agent, {"service": true, "answer"} from the central service) or an
+error reply ({"error"}). Replies all come on the query's key, so consolidation is off (Zenoh would
+otherwise keep one). Commands are idempotent (start, pause, resume, land, rtl, status), which is
+what lets `send_command` repeat a query until every expected answer has come in.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import zenoh
+
+from . import keys
+from .config import BusConfig
+from .session import open_session
+
+
+def ask(
+    session: zenoh.Session, mission: str, verb: str, body: dict | None, timeout_s: float
+) -> list[dict]:
+    """One query; returns the answers (error replies as {"error": text})."""
+    replies = session.get(
+        keys.command_key(mission, verb),
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        payload=json.dumps(body) if body is not None else None,
+        timeout=timeout_s,
+    )
+    out = []
+    for reply in replies:
+        if reply.ok is not None:
+            data = reply.ok.payload.to_bytes()
+        else:
+            data = json.dumps({"error": reply.err.payload.to_bytes().decode("utf-8", "replace")})
+        try:
+            out.append(json.loads(data))
+        except ValueError:
+            out.append({"error": f"not JSON: {data[:80]!r}"})
+    return out
+
+
+def answered(answers: list[dict], expect: int) -> bool:
+    """The central service answered, or ``expect`` distinct agents did."""
+    if any(a.get("service") for a in answers):
+        return True
+    return len({a.get("sysid") for a in answers if "answer" in a}) >= expect
+
+
+def collect(
+    session: zenoh.Session,
+    mission: str,
+    verb: str,
+    body: dict | None,
+    timeout_s: float,
+    expect: int = 1,
+) -> list[dict]:
+    """Repeat the query (it is idempotent) until ``answered`` or the timeout; one answer per
+    sysid, the latest."""
+    deadline = time.monotonic() + timeout_s
+    by_source: dict[object, dict] = {}
+    while True:
+        left = deadline - time.monotonic()
+        for a in ask(session, mission, verb, body, max(0.05, min(0.5, left))):
+            by_source[("service",) if a.get("service") else a.get("sysid", "error")] = a
+        answers = list(by_source.values())
+        if answered(answers, expect) or time.monotonic() >= deadline:
+            return answers
+        time.sleep(0.05)
+
+
+def send_command(
+    bus: BusConfig,
+    mission: str,
+    verb: str,
+    body: dict | None = None,
+    timeout_s: float = 2.0,
+    expect: int = 1,
+) -> list[dict]:
+    """Open a session, send one command (see `collect`), close it."""
+    session = open_session(bus)
+    try:
+        return collect(session, mission, verb, body, timeout_s, expect)
+    finally:
+        session.close()

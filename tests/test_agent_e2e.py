@@ -1,0 +1,459 @@
+"""End to end: five `groundstation agent` processes fly scenarios/paper-live.toml over Zenoh.
+
+Each test runs the real emulator (sim_vehicle.Swarm, TCP on free loopback ports) in the test's
+event loop and five agents as separate OS processes through the `groundstation` entry point,
+each linked to its own vehicle over MAVLink and to the others over Zenoh on loopback (no
+multicast; a unique mission name per test). The test itself joins the bus as a dashboard would:
+it sends the start command (a query every agent answers), reads every state, and checks safety
+on the emulator's ground truth. Emulator and agents share the mission clock scaling (SPEEDUP).
+Fault-injection seeds are logged.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import re
+import shutil
+import signal
+import socket
+import sys
+import threading
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.config import load_scenario
+from groundstation.coverage.engine import evaluate
+from groundstation.frames import MissionFrame
+from groundstation.live import load_live
+from groundstation.safety import SafetyFilter
+from groundstation.simulate import FilteredVelocity, simulate
+from protocols.bus import keys
+from protocols.bus.config import BusConfig
+from protocols.bus.payload import Phase, VehicleState
+from protocols.bus.query import collect
+from protocols.bus.session import open_session
+from sim_vehicle import Swarm, SwarmConfig
+
+pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
+log = logging.getLogger(__name__)
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
+SPEEDUP = 5.0
+BOOT_S = 2.0
+WALL_TIMEOUT_S = 120.0
+COUNT = 5
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _groundstation() -> list[str]:
+    exe = shutil.which("groundstation", path=str(Path(sys.executable).parent))
+    assert exe is not None, "the groundstation entry point is not installed in this venv"
+    return [exe]
+
+
+def write_mission(path: Path, ports: list[int], mission: str) -> Path:
+    """paper-live.toml with this swarm's TCP ports, a start command, and a bus table."""
+    text = SCENARIO.read_text()
+    vehicles = ", ".join(f'"tcp:127.0.0.1:{p}"' for p in ports)
+    text, n = re.subn(r"vehicles = \[[^\]]*\]", f"vehicles = [{vehicles}]", text)
+    assert n == 1
+    text += f'autostart = false\n\n[mission.bus]\nname = "{mission}"\nmulticast = false\n'
+    path.write_text(text)
+    return path
+
+
+@dataclass
+class Dashboard:
+    """The test's own bus session: every state and status of the mission."""
+
+    session: object
+    mission: str
+    latest: dict[int, VehicleState] = field(default_factory=dict)
+    last_covering: dict[int, VehicleState] = field(default_factory=dict)
+    boots: dict[int, set[int]] = field(default_factory=dict)
+    statuses: dict[int, dict] = field(default_factory=dict)
+    received: int = 0
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def start(self) -> None:
+        self._subs = [
+            self.session.declare_subscriber(keys.all_states(self.mission), self._state),
+            self.session.declare_subscriber(keys.all_statuses(self.mission), self._status),
+        ]
+
+    def _state(self, sample) -> None:
+        state = VehicleState.decode(sample.payload.to_bytes())
+        with self.lock:
+            self.received += 1
+            self.latest[state.sysid] = state
+            self.boots.setdefault(state.sysid, set()).add(state.boot_id)
+            if state.phase is Phase.COVERING:
+                self.last_covering[state.sysid] = state
+
+    def _status(self, sample) -> None:
+        body = json.loads(sample.payload.to_bytes())
+        with self.lock:
+            self.statuses[body["sysid"]] = body
+
+    def phases(self) -> dict[int, Phase]:
+        with self.lock:
+            return {s: st.phase for s, st in self.latest.items()}
+
+
+@dataclass
+class Team:
+    swarm: Swarm
+    frame: MissionFrame
+    mission_path: Path
+    mission: str
+    bus_ports: list[int]  # peers: one listening port per agent; router: the router's, once
+    router: bool
+    dash: Dashboard
+    workdir: Path
+    procs: dict[int, asyncio.subprocess.Process] = field(default_factory=dict)
+    logs: dict[int, list[Path]] = field(default_factory=dict)
+    distances: list[float] = field(default_factory=list)
+    faults: dict[str, float] = field(default_factory=dict)
+
+    def sysid(self, index: int) -> int:
+        return self.swarm.endpoints(index).sysid
+
+    def bus_args(self, index: int) -> list[str]:
+        """Peers: listen on its own port, connect to every other; router: a client of it."""
+        if self.router:
+            return ["--mode", "client", "--connect", f"tcp/127.0.0.1:{self.bus_ports[0]}"]
+        args = ["--listen", f"tcp/127.0.0.1:{self.bus_ports[index]}"]
+        for k, p in enumerate(self.bus_ports):
+            if k != index:
+                args += ["--connect", f"tcp/127.0.0.1:{p}"]
+        return args
+
+    async def spawn(self, index: int) -> None:
+        """Start the agent of vehicle ``index`` (again, after a kill: it reuses its port)."""
+        port = self.swarm.endpoints(index).tcp[1]
+        run = len(self.logs.get(index, []))
+        args = [*_groundstation(), "agent", str(self.mission_path),
+                "--vehicle", f"tcp:127.0.0.1:{port}", "--speedup", str(SPEEDUP),
+                "--out", str(self.workdir / f"agent{index}-{run}"), "-v",
+                *self.bus_args(index)]  # fmt: skip
+        if self.faults:
+            seed = 1000 + index
+            log.info("agent %d: bus faults %s, seed %d", index, self.faults, seed)
+            args += ["--bus-loss", str(self.faults["loss"]), "--bus-delay",
+                     str(self.faults["delay"]), "--bus-jitter", str(self.faults["jitter"]),
+                     "--fault-seed", str(seed)]  # fmt: skip
+        err = self.workdir / f"agent{index}-{run}.log"
+        self.logs.setdefault(index, []).append(err)
+        with err.open("wb") as stderr:
+            self.procs[index] = await asyncio.create_subprocess_exec(
+                *args, stdout=stderr, stderr=stderr, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+            )
+
+    def kill(self, index: int) -> None:
+        self.procs[index].send_signal(signal.SIGKILL)
+
+    def tail(self, index: int, lines: int = 25) -> str:
+        text = self.logs[index][-1].read_text(errors="replace").splitlines()
+        return f"--- agent {index} ---\n" + "\n".join(text[-lines:])
+
+    def tails(self) -> str:
+        return "\n".join(self.tail(i) for i in sorted(self.logs))
+
+    async def until(self, predicate, what: str, timeout_s: float = WALL_TIMEOUT_S) -> None:
+        """Wait (polled every physics tick of the emulator) until ``predicate()``."""
+        try:
+            await self.swarm.wait_until(predicate, timeout_s)
+        except TimeoutError:
+            raise AssertionError(f"{what} not reached in {timeout_s} s\n{self.tails()}") from None
+
+    async def wait_exit(self, indices, timeout_s: float = WALL_TIMEOUT_S) -> dict[int, int]:
+        async def one(i):
+            return i, await self.procs[i].wait()
+
+        try:
+            done = await asyncio.wait_for(asyncio.gather(*(one(i) for i in indices)), timeout_s)
+        except TimeoutError:
+            raise AssertionError(f"agents did not finish\n{self.tails()}") from None
+        return dict(done)
+
+
+async def _watch_distances(swarm: Swarm, frame: MissionFrame, out: list[float]) -> None:
+    """Closest pair of flying vehicles, on the emulator's truth, after every physics tick."""
+    closest = np.inf
+    while True:
+        truths = [swarm.truth(i) for i in range(swarm.count)]
+        up = [t for t in truths if t.alive and t.flying]
+        if len(up) >= 2:
+            pos = frame.enu_from_geodetic(
+                np.array([t.lat_deg for t in up]),
+                np.array([t.lon_deg for t in up]),
+                np.array([t.alt_amsl_m - t.home[2] for t in up]),
+            )
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+            i, j = np.triu_indices(len(up), 1)
+            k = int(np.argmin(d[i, j]))
+            out.append(float(d[i[k], j[k]]))
+            if out[-1] < closest:
+                closest = out[-1]
+                log.debug("t=%.2f closest pair so far: vehicles %d and %d, %.3f m at %s and %s",
+                          swarm.fleet.time_s, up[i[k]].sysid, up[j[k]].sysid, closest,
+                          np.round(pos[i[k]], 2), np.round(pos[j[k]], 2))  # fmt: skip
+        with contextlib.suppress(TimeoutError):
+            await swarm.wait_until(lambda: False, 0.01)
+
+
+@contextlib.asynccontextmanager
+async def team(
+    tmp_path: Path,
+    *,
+    seed: int = 3,
+    faults: dict | None = None,
+    router: bool = False,
+    swarm_changes: dict | None = None,
+):
+    """The emulator, five agents and the test's dashboard session; everything stopped after.
+
+    ``router``: every session is a client of a `groundstation bus-router` process; otherwise the
+    agents are peers on explicit loopback endpoints (each listens, and connects to the others).
+    """
+    log.info("emulator seed %d", seed)
+    mission = load_live(SCENARIO)[1]
+    # GUID_TIMEOUT ≤ [mission.agent] ghost_travel_s: a vehicle whose agent died stops in time.
+    swarm_config = {"count": COUNT, "tcp_base": 0, "speedup": SPEEDUP, "boot_time_s": BOOT_S,
+                    "seed": seed, "origin": mission.origin,
+                    "params": {"GUID_TIMEOUT": 1.0}}  # fmt: skip
+    swarm_config.update(swarm_changes or {})
+    swarm = Swarm(SwarmConfig(**swarm_config))
+    await swarm.start()
+    name = f"t{uuid.uuid4().hex[:10]}"
+    ports = [swarm.endpoints(i).tcp[1] for i in range(COUNT)]
+    path = write_mission(tmp_path / "mission.toml", ports, name)
+    procs: list[asyncio.subprocess.Process] = []
+    if router:
+        bus_ports = [_free_port()]
+        endpoint = f"tcp/127.0.0.1:{bus_ports[0]}"
+        router_proc = await asyncio.create_subprocess_exec(
+            *_groundstation(), "bus-router", "--listen", endpoint,
+            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+        )  # fmt: skip
+        procs.append(router_proc)
+        line = await asyncio.wait_for(router_proc.stdout.readline(), 20.0)
+        assert b"listening on" in line, line
+        dash_bus = BusConfig(mode="client", connect=(endpoint,), multicast=False)
+    else:
+        bus_ports = [_free_port() for _ in range(COUNT)]
+        peers = tuple(f"tcp/127.0.0.1:{p}" for p in bus_ports)
+        dash_bus = BusConfig(connect=peers, multicast=False)
+    frame = MissionFrame(*mission.origin, mission.scale)
+    dash = Dashboard(None, name)
+    t = Team(swarm, frame, path, name, bus_ports, router, dash, tmp_path, faults=faults or {})
+    watcher = asyncio.create_task(_watch_distances(swarm, frame, t.distances))
+    try:
+        for i in range(COUNT):
+            await t.spawn(i)
+        dash.session = await asyncio.to_thread(open_session, dash_bus)
+        dash.start()
+        yield t
+    finally:
+        watcher.cancel()
+        for proc in [*t.procs.values(), *procs]:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+        if dash.session is not None:
+            dash.session.close()
+        await swarm.stop()
+
+
+async def start_mission(t: Team) -> list[dict]:
+    """Wait until every agent is on the bus, then send `start`; returns the answers."""
+    await t.until(lambda: len(t.dash.statuses) == COUNT, "every agent's status on the bus")
+    return await asyncio.to_thread(collect, t.dash.session, t.mission, "start", None, 10.0, COUNT)
+
+
+def offline_reference(robots: list[int] | None = None) -> tuple[float, np.ndarray]:
+    """H and final positions of `simulate` on the same scenario, with the same safety filter."""
+    scenario = load_scenario(SCENARIO)
+    start = scenario.positions if robots is None else scenario.positions[robots]
+    dt = 0.05
+    flt = SafetyFilter(scenario.safety, scenario.problem.domain, period_s=dt)
+
+    def velocity(x: np.ndarray, u: np.ndarray) -> FilteredVelocity:
+        return FilteredVelocity(flt.filter(x, u, scenario.problem.radius(x[:, 2])).u_safe)
+
+    result = simulate(scenario.problem, start, duration=60.0, dt=dt, velocity_filter=velocity)
+    return float(result.H[-1]), result.positions[-1]
+
+
+@pytest.fixture(scope="module")
+def reference() -> tuple[float, np.ndarray]:
+    return offline_reference()
+
+
+def _positions(t: Team, states: dict[int, VehicleState], indices) -> np.ndarray:
+    return np.array([t.frame.domain_from_enu(np.array(states[t.sysid(i)].pos_enu_m))
+                     for i in indices])  # fmt: skip
+
+
+async def test_five_agents_reproduce_the_central_result(tmp_path: Path, reference) -> None:
+    H_ref, x_ref = reference
+    async with team(tmp_path) as t:
+        answers = await start_mission(t)
+        assert sorted(a["sysid"] for a in answers) == [t.sysid(i) for i in range(COUNT)]
+        assert all(a["answer"] == "ok: starting" for a in answers), answers
+        codes = await t.wait_exit(range(COUNT))
+        assert codes == dict.fromkeys(range(COUNT), 0), t.tails()
+        final = _positions(t, t.dash.last_covering, range(COUNT))
+        problem = load_scenario(SCENARIO).problem
+        H = evaluate(problem, final).H
+        size = problem.domain.size
+        error = np.linalg.norm(final - x_ref, axis=1)
+        log.info("agents: H = %.6f (offline %.6f); position errors %s (5%% of size = %.3f); "
+                 "closest pair %.3f m", H, H_ref, np.round(error, 4), 0.05 * size,
+                 min(t.distances))  # fmt: skip
+        assert abs(H - H_ref) <= 0.02 * H_ref, (H, H_ref)
+        assert np.all(error <= 0.05 * size), (error, final, x_ref)
+        d_safe_m = load_scenario(SCENARIO).safety.d_safe * 10.0
+        assert min(t.distances) >= d_safe_m
+        for i in range(COUNT):
+            truth = t.swarm.truth(i)
+            assert not truth.armed
+            assert not truth.flying
+        for sysid, status in t.dash.statuses.items():
+            assert status["neighbours"]["malformed"] == 0, (sysid, status)
+
+
+def _coverage_of(t: Team, indices: list[int]) -> float:
+    """H of these vehicles at their latest states on the bus."""
+    with t.dash.lock:
+        states = dict(t.dash.latest)
+    return evaluate(load_scenario(SCENARIO).problem, _positions(t, states, indices)).H
+
+
+def _mission_time(t: Team) -> float:
+    return t.swarm.fleet.time_s
+
+
+async def _kill_first_agent_during_coverage(t: Team, after_s: float = 8.0) -> float:
+    """Kill agent 0 ``after_s`` into the coverage (about half way to convergence); wait until
+    every other agent has dropped it from its coverage (it is a ghost to them); returns the
+    kill's mission time."""
+    dash = t.dash
+    dead = t.sysid(0)
+    rest = range(1, COUNT)
+    await t.until(lambda: list(dash.phases().values()).count(Phase.COVERING) == COUNT,
+                  "everyone covering")  # fmt: skip
+    began = _mission_time(t)
+    await t.until(lambda: _mission_time(t) > began + after_s, f"{after_s:g} s of coverage")
+    t.kill(0)
+    killed_at = _mission_time(t)
+    assert await t.procs[0].wait() == -signal.SIGKILL
+
+    def dropped() -> bool:
+        with dash.lock:
+            st = [dash.statuses[t.sysid(i)] for i in rest]
+        return all(dead in s["ghosts"] and dead not in s["coverage"] for s in st)
+
+    await t.until(dropped, "the killed agent dropped from the others' coverage")
+    detected = _mission_time(t) - killed_at
+    log.info("killed agent %d: a ghost to every other agent after %.2f s", dead, detected)
+    # stale_after_s, then at most one status period (1 s) until it shows, plus ticks
+    assert detected <= 1.0 + 1.0 + 0.5, detected
+    for i in rest:
+        assert t.procs[i].returncode is None  # the others go on
+    return killed_at
+
+
+async def test_killed_agent_is_held_clear_of_then_restarted_and_rejoins(
+    tmp_path: Path, reference
+) -> None:
+    """Its vehicle hovers where its setpoint timeout stopped it: the others keep clear of that
+    ghost; the agent restarted (new process, new boot id) is accepted and the team converges."""
+    H_ref, _ = reference
+    async with team(tmp_path, seed=4) as t:
+        await start_mission(t)
+        dash = t.dash
+        rest = [1, 2, 3, 4]
+        dead = t.sysid(0)
+        killed_at = await _kill_first_agent_during_coverage(t)
+        await t.until(lambda: _mission_time(t) > killed_at + 3.0, "3 s without it")
+        assert t.swarm.truth(0).flying  # its vehicle is still up there, silent
+
+        await t.spawn(0)
+
+        def rejoined() -> bool:
+            with dash.lock:
+                boots = len(dash.boots.get(dead, ()))
+                state = dash.latest.get(dead)
+                st = [dash.statuses[t.sysid(i)] for i in rest]
+            covering = state is not None and state.phase is Phase.COVERING
+            return boots == 2 and covering and all(dead in s["fresh"] for s in st)
+
+        await t.until(rejoined, "the restarted agent covering, heard by everyone")
+        codes = await t.wait_exit(range(COUNT))
+        assert codes == dict.fromkeys(range(COUNT), 0), t.tails()
+        final = _positions(t, dash.last_covering, range(COUNT))
+        H = evaluate(load_scenario(SCENARIO).problem, final).H
+        restarts = [dash.statuses[t.sysid(i)]["neighbours"]["restarts"] for i in rest]
+        log.info("after the rejoin: H = %.6f (offline %.6f), restarts seen %s, closest %.3f m",
+                 H, H_ref, restarts, min(t.distances))  # fmt: skip
+        assert all(r >= 1 for r in restarts)
+        assert H >= 0.95 * H_ref
+        assert min(t.distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0
+
+
+async def test_killed_agent_whose_vehicle_lands_is_re_covered_by_the_rest(tmp_path: Path) -> None:
+    """With the vehicles' GCS-loss failsafe set to LAND (as a deployment should), the orphan
+    lands by itself; the others hold clear of its ghost, forget it, re-cover its area."""
+    faults = {"gcs_failsafe": "land", "params": {"GUID_TIMEOUT": 1.0, "FS_GCS_TIMEOUT": 2.0}}
+    four, _ = offline_reference([1, 2, 3, 4])
+    async with team(tmp_path, seed=6, swarm_changes=faults) as t:
+        await start_mission(t)
+        rest = [1, 2, 3, 4]
+        killed_at = await _kill_first_agent_during_coverage(t)
+        H_at_kill = _coverage_of(t, rest)
+        codes = await t.wait_exit(rest)
+        assert codes == dict.fromkeys(rest, 0), t.tails()
+        assert not t.swarm.truth(0).flying  # the orphan came down by its own failsafe
+        final = _positions(t, t.dash.last_covering, rest)
+        H = evaluate(load_scenario(SCENARIO).problem, final).H
+        log.info("killed at t=%.1f s: the four's H %.6f at the kill -> %.6f (offline optimum of "
+                 "four %.6f), closest pair %.3f m", killed_at, H_at_kill, H, four,
+                 min(t.distances))  # fmt: skip
+        assert H > H_at_kill
+        # The five's optimum minus robot 0 has H = 0.94 of the four's: they re-covered its area.
+        assert H >= 0.98 * four
+        assert min(t.distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0
+
+
+async def test_dropped_and_delayed_states_through_a_router_keep_everyone_apart(
+    tmp_path: Path,
+) -> None:
+    faults = {"loss": 0.3, "delay": 0.1, "jitter": 0.1}
+    async with team(tmp_path, seed=5, faults=faults, router=True) as t:
+        await start_mission(t)
+        codes = await t.wait_exit(range(COUNT))
+        assert codes == dict.fromkeys(range(COUNT), 0), t.tails()
+        d_safe_m = load_scenario(SCENARIO).safety.d_safe * 10.0
+        statuses = [t.dash.statuses[t.sysid(i)] for i in range(COUNT)]
+        drops = [s["injected_drops"] for s in statuses]
+        lost = [s["neighbours"]["lost"] for s in statuses]
+        final = _positions(t, t.dash.last_covering, range(COUNT))
+        H = evaluate(load_scenario(SCENARIO).problem, final).H
+        log.info("bus faults %s: drops %s, sequence gaps %s, closest pair %.3f m (d_safe %.2f), "
+                 "H = %.6f", faults, drops, lost, min(t.distances), d_safe_m, H)  # fmt: skip
+        assert all(d > 100 for d in drops)  # the faults really happened
+        assert all(n > 100 for n in lost)  # and the agents saw them as gaps
+        assert min(t.distances) >= d_safe_m
