@@ -52,6 +52,15 @@ _HEALTH_WORDS = {Health.FRESH: "fresh again", Health.STALE: "stale (held at zero
                  Health.LOST: "lost (out of the computation)"}  # fmt: skip
 
 
+def velocity_setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkMessage:
+    """SET_POSITION_TARGET_LOCAL_NED for the autopilot of ``sysid``: velocity only, NED m/s."""
+    vn, ve, vd = (float(x) for x in vel_ned)
+    return MAV.MAVLink_set_position_target_local_ned_message(
+        boot_ms, sysid, MAV.MAV_COMP_ID_AUTOPILOT1, MAV.MAV_FRAME_LOCAL_NED,
+        VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
 class MissionClock:
     """Mission seconds: the event loop's clock scaled by ``speedup``."""
 
@@ -279,7 +288,7 @@ class MissionService:
         tick = self.loop.tick(snap, mode, targets, descend, sup.z_land)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
-            self.send(int(sysid), self._setpoint(int(sysid), vel, boot_ms))
+            self.send(int(sysid), velocity_setpoint(int(sysid), vel, boot_ms))
         sent_at = self.clock.now()
         compute_ms = 1e3 * (time.perf_counter() - t0)
         self.stats.setpoints_sent += len(tick.sysids)
@@ -303,14 +312,6 @@ class MissionService:
     def _link_lost(self, sysid: int) -> bool:
         v = self.fleet.vehicles.get(sysid)
         return v is None or self.clock.now() - v.last_rx > self.config.lost_after_s
-
-    @staticmethod
-    def _setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkMessage:
-        vn, ve, vd = (float(x) for x in vel_ned)
-        return MAV.MAVLink_set_position_target_local_ned_message(
-            boot_ms, sysid, MAV.MAV_COMP_ID_AUTOPILOT1, MAV.MAV_FRAME_LOCAL_NED,
-            VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
-        )  # fmt: skip
 
     def _watch_health(self, tick: TickResult, now: float) -> None:
         for sysid, health in zip(tick.sysids, tick.health, strict=True):
