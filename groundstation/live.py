@@ -44,6 +44,11 @@ async def run_foreground(
         live.start()
         service.options.display = lambda renderable: live.update(renderable, refresh=True)
     task = asyncio.create_task(service.run())
+    bridge = None
+    if service.config.bus is not None:  # [mission.bus]: states, metrics and commands on Zenoh
+        from .agent.bridge import ServiceBridge
+
+        bridge = asyncio.create_task(ServiceBridge(service, service.config.bus).run())
     await service.started.wait()
     if on_started is not None:
         on_started()
@@ -66,6 +71,10 @@ async def run_foreground(
     try:
         return await task
     finally:
+        if bridge is not None:
+            bridge.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await bridge
         if reading:
             loop.remove_reader(sys.stdin)
         with contextlib.suppress(NotImplementedError):

@@ -22,7 +22,8 @@
     converge_hold_s = 5.0          # ... for this long
     max_coverage_s = 600.0         # then land anyway
     end = "land"                   # after convergence: "land", "rtl" or "hover" (wait for operator)
-    [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config)
+    [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config); `run`
+                                   # then publishes states and metrics, takes commands there
     [mission.agent]                # optional: staleness rules of `groundstation agent`
 
 Times are in seconds of mission time.

@@ -432,8 +432,8 @@ async def test_killed_agent_whose_vehicle_lands_is_re_covered_by_the_rest(tmp_pa
         log.info("killed at t=%.1f s: the four's H %.6f at the kill -> %.6f (offline optimum of "
                  "four %.6f), closest pair %.3f m", killed_at, H_at_kill, H, four,
                  min(t.distances))  # fmt: skip
-        assert H > H_at_kill
-        # The five's optimum minus robot 0 has H = 0.94 of the four's: they re-covered its area.
+        # They re-covered its area: the five's optimum without robot 0 has 0.94 of the four's H.
+        assert H > H_at_kill + 0.01
         assert H >= 0.98 * four
         assert min(t.distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0
 
@@ -457,3 +457,80 @@ async def test_dropped_and_delayed_states_through_a_router_keep_everyone_apart(
         assert all(d > 100 for d in drops)  # the faults really happened
         assert all(n > 100 for n in lost)  # and the agents saw them as gaps
         assert min(t.distances) >= d_safe_m
+
+
+async def test_central_service_on_the_same_key_space(tmp_path: Path) -> None:
+    """`groundstation run` with [mission.bus]: a dashboard reads its fleet on the agents' keys,
+    its metrics, and drives it with the same command queries (and `groundstation bus-command`)."""
+    mission = load_live(SCENARIO)[1]
+    swarm = Swarm(SwarmConfig(count=COUNT, tcp_base=0, speedup=SPEEDUP, boot_time_s=BOOT_S,
+                              seed=7, origin=mission.origin))  # fmt: skip
+    await swarm.start()
+    name = f"t{uuid.uuid4().hex[:10]}"
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    path = write_mission(tmp_path / "mission.toml", [swarm.endpoints(i).tcp[1] for i in range(5)],
+                         name)  # fmt: skip
+    path.write_text(path.read_text() + f'listen = ["{endpoint}"]\n')
+    log_path = tmp_path / "run.log"
+    with log_path.open("wb") as out:
+        proc = await asyncio.create_subprocess_exec(
+            *_groundstation(), "run", str(path), "--speedup", str(SPEEDUP), "--no-table",
+            "--out", str(tmp_path / "run"), stdout=out, stderr=out,
+        )  # fmt: skip
+    dash = Dashboard(None, name)
+    metrics: list[dict] = []
+    frame = MissionFrame(*mission.origin, mission.scale)
+    distances: list[float] = []
+    watcher = asyncio.create_task(_watch_distances(swarm, frame, distances))
+    try:
+        dash.session = await asyncio.to_thread(
+            open_session, BusConfig(connect=(endpoint,), multicast=False)
+        )
+        dash.start()
+        sub = dash.session.declare_subscriber(
+            keys.metrics_key(name), lambda s: metrics.append(json.loads(s.payload.to_bytes()))
+        )
+
+        async def until(predicate, what: str) -> None:
+            try:
+                await swarm.wait_until(predicate, WALL_TIMEOUT_S)
+            except TimeoutError:
+                raise AssertionError(f"{what}\n{log_path.read_text()}") from None
+
+        async def ask(verb: str, body: dict | None = None) -> list[dict]:
+            return await asyncio.to_thread(collect, dash.session, name, verb, body, 10.0, 1)
+
+        await until(lambda: len(dash.phases()) == COUNT, "every vehicle's state on the bus")
+        assert set(dash.phases().values()) == {Phase.IDLE}  # autostart = false
+        assert await ask("start") == [{"service": True, "answer": "ok: starting"}]
+        await until(lambda: set(dash.phases().values()) == {Phase.COVERING}, "covering")
+        assert (await ask("pause"))[0]["answer"] == "ok: paused, hovering"
+        await until(lambda: metrics and metrics[-1]["paused"], "paused in the metrics")
+        await until(lambda: set(dash.phases().values()) == {Phase.HOLDING}, "holding")
+        cli = await asyncio.create_subprocess_exec(
+            *_groundstation(), "bus-command", str(path), "resume", "--connect", endpoint,
+            "--no-multicast", stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
+        )  # fmt: skip
+        printed, _ = await cli.communicate()
+        assert cli.returncode == 0, printed
+        assert json.loads(printed.splitlines()[-1]) == {"service": True, "answer": "ok: resumed"}
+        assert (await ask("land", {"sysid": 3}))[0]["answer"] == "ok: landing 3"
+        refused = await ask("pause", {"sysid": "three"})
+        assert "error" in refused[0]
+        assert await asyncio.wait_for(proc.wait(), WALL_TIMEOUT_S) == 0, log_path.read_text()
+        sub.undeclare()
+    finally:
+        watcher.cancel()
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        if dash.session is not None:
+            dash.session.close()
+        await swarm.stop()
+    assert sorted(dash.latest) == [1, 2, 3, 4, 5]
+    assert all(s.phase is Phase.LANDED for s in dash.latest.values())
+    assert {m["phase"] for m in metrics} >= {"waiting", "staging", "covering", "ending", "done"}
+    assert max(m["active"] for m in metrics) == 5
+    assert any(m["H"] is not None and m["H"] > 0.4 for m in metrics)
+    assert min(distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0

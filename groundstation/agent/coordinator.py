@@ -14,8 +14,9 @@ the others'. The rules, applied by every agent to what it hears:
 - an agent that finds teammates already covering joins them (skipping the barriers): this is how
   a restarted agent rejoins;
 - convergence: an agent is SETTLED when its filtered speed stays below `converge_speed` for
-  `converge_hold_s`; it declares the mission converged when it and every fresh covering
-  teammate are settled, then ends the mission (`end`) and raises the ENDING flag;
+  `converge_hold_s` with no silent neighbour (ghost) in its filter; it declares the mission
+  converged when it and every fresh covering teammate are settled, then ends the mission
+  (`end`) and raises the ENDING flag;
 - ENDING spreads: an agent that hears a teammate ENDING ends too (land, or RTL with the flag);
   landing is the supervisor's managed descent under the filter, then LAND;
 - pause/resume/land/rtl come from the operator (queryables); `land` with a system id lands that
@@ -276,7 +277,9 @@ class AgentCoordinator:
         if in_view != self._team_seen:
             self._team_seen = in_view
             self.settled_since, self.settled = None, False  # the team changed: settle again
-        if float(np.linalg.norm(result.u_domain)) < cfg.converge_speed:
+        # Not while a silent neighbour is held off: its ghost constrains the optimum, and it is
+        # either coming back or about to be forgotten (then the others re-cover its area).
+        if float(np.linalg.norm(result.u_domain)) < cfg.converge_speed and not result.ghosts:
             if self.settled_since is None:
                 self.settled_since = now
             self.settled = now - self.settled_since >= cfg.converge_hold_s

@@ -9,9 +9,11 @@ the position) is mapped onto it by a `StampClock`.
   a new boot id is a restarted agent and is accepted if its stamp is newer than what we have
   (a late state of the old boot cannot undo the restart).
 - A state's age counts from when its position was measured: the earlier of its receipt and its
-  stamp. The receipt bounds it when the sender's clock is behind ours, the stamp when the sender
-  keeps publishing an old position (its own link is stale). Stamps more than `max_future_s`
-  ahead of our clock are refused (a clock that wrong cannot be trusted).
+  stamp. The stamp ages a position the sender keeps publishing while its own link is stale; the
+  receipt bounds the age when the sender's clock is ahead of ours (a clock behind ours makes its
+  states look older, the safe side). Stamps more than `max_future_s` ahead of our clock are
+  refused (a clock that wrong cannot be trusted); clocks of different machines must be
+  synchronised (NTP) to well below `stale_after_s`.
 - States claiming our own system id, out-of-range positions or speeds and malformed payloads are
   counted and dropped. At most `max_entries` senders are kept (the oldest is evicted), and a
   sender silent for `forget_after_s` is forgotten.

@@ -54,8 +54,8 @@ from ..safety import SafetyConfig
 from ..service import MissionClock
 from .controller import AgentController, AgentStep
 from .coordinator import AgentCoordinator
+from .keyspace import cell_size_m, mission_name
 from .neighbours import NeighbourTable, StampClock
-from .reach import cell_size_m
 
 log = logging.getLogger(__name__)
 MAV = mavlink2
@@ -83,10 +83,6 @@ class AgentStats:
     overruns: int = 0
     resubscriptions: int = 0
     compute_ms: list[float] = field(default_factory=list)
-
-
-def mission_name(scenario: Scenario, bus: BusConfig) -> str:
-    return bus.name if bus.name is not None else keys.mission_name_of(scenario.path.stem)
 
 
 class Agent:

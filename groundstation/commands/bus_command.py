@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from protocols.bus.config import BusConfig, check_endpoint
     from protocols.bus.query import answered, send_command
 
-    from ..agent.runtime import mission_name
+    from ..agent.keyspace import mission_name
     from ..live import load_live
 
     scenario, mission, _ = load_live(args.scenario)

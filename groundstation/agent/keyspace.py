@@ -1,4 +1,6 @@
-"""How far away another vehicle can matter to an agent, and the cell size that follows.
+"""A mission's key space on the bus: its name, and the cell size that bounds who hears whom.
+
+How far away another vehicle can matter to an agent, and the cell size that follows:
 
 Another vehicle j matters to vehicle i if their disks overlap (coverage, Remark 1: planar
 distance < r_i + r_j ≤ 2·z_max·tan θ) or if the safety filter may give it a row: closer than the
@@ -12,6 +14,9 @@ the default cell side: then every neighbour is in the 3 × 3 cells around an age
 from __future__ import annotations
 
 import numpy as np
+
+from protocols.bus import keys
+from protocols.bus.config import BusConfig
 
 from ..config import Scenario
 from ..mission_config import MissionConfig
@@ -33,3 +38,8 @@ def cell_size_m(scenario: Scenario, mission: MissionConfig, safety: SafetyConfig
     v = speed_bound(safety)
     reach = neighbour_reach(scenario, mission, safety) + 2.0 * v * mission.period_s
     return float(np.ceil(reach * mission.scale))
+
+
+def mission_name(scenario: Scenario, bus: BusConfig) -> str:
+    """The <mission> key chunk: [mission.bus] name, or the scenario file's stem."""
+    return bus.name if bus.name is not None else keys.mission_name_of(scenario.path.stem)
