@@ -158,11 +158,30 @@ def test_packer_sequence_wraps_and_mavlink1_cannot_carry_large_ids() -> None:
     assert packer.seq == 0
     v1 = Packer(3, 1, mavlink_version=1)
     big = MAV.MAVLink_device_op_write_reply_message(request_id=1, result=0)
-    assert big.id > 255
+    assert big.get_msgId() > 255
     assert v1.pack(big) is None
     assert v1.unsendable == 1
     with pytest.raises(ValueError, match="mavlink_version"):
         Packer(1, 1, mavlink_version=3)
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_a_message_with_an_id_field_is_packed_by_its_message_id(version: int) -> None:
+    # STATUSTEXT's ``id`` field (uint16) shadows the message id 253 on the instance.
+    text = MAV.MAVLink_statustext_message(MAV.MAV_SEVERITY_INFO, b"chunked", id=300, chunk_seq=2)
+    assert text.id == 300
+    packer = Packer(4, 1, mavlink_version=version)
+    data = packer.pack(text)
+    assert data is not None
+    assert packer.unsendable == 0
+    (got,) = FrameParser(datagram=True).feed(data, 0.0)
+    assert (got.get_msgId(), got.get_srcSystem()) == (MAV.MAVLINK_MSG_ID_STATUSTEXT, 4)
+    assert (got.text, got.id, got.chunk_seq) == ("chunked", 300, 2)
+    # And the converse: an id above 255 with a small ``id`` field still cannot go as MAVLink 1.
+    airspeed = MAV.MAVLink_airspeed_message(id=0, airspeed=12.0, temperature=2000,
+                                            raw_press=1.0, flags=0)  # fmt: skip
+    assert airspeed.get_msgId() > 255
+    assert (packer.pack(airspeed) is None) == (version == 1)
 
 
 def test_peer_table_evicts_least_recently_seen_and_expires_idle_peers() -> None:

@@ -322,7 +322,9 @@ class Packer:
 
     def pack(self, msg: MAVLinkMessage) -> bytes | None:
         v1 = self.mavlink_version == 1
-        if v1 and msg.id > 255:
+        # get_msgId(), not .id: messages with an ``id`` field (STATUSTEXT, BATTERY_STATUS, ...)
+        # shadow the class attribute with that field's value.
+        if v1 and msg.get_msgId() > 255:
             self.unsendable += 1
             return None
         data = msg.pack(self._mav, force_mavlink1=v1)
