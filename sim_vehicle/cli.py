@@ -3,8 +3,9 @@
 Faults are scheduled at simulated times: ``--kill 30@2`` kills vehicle 2 at t = 30 s,
 ``--link-cut 20:5`` cuts every vehicle's link at t = 20 s for 5 s, ``--gps-loss 40:10@1`` loses
 vehicle 1's fix for 10 s (``--gps-degraded`` degrades it instead), ``--battery-failsafe 60@3``
-drains vehicle 3's battery to its failsafe level, ``--duplicate-sysid 10@0`` starts a second
-vehicle claiming vehicle 0's system id.
+drains vehicle 3's battery to its failsafe level, ``--refuse-arm 0@1`` makes vehicle 1 refuse
+every arm request (an arm-time check fails while its pre-arm checks pass; ``--refuse-arm 0:30@1``
+for 30 s), ``--duplicate-sysid 10@0`` starts a second vehicle claiming vehicle 0's system id.
 """
 
 from __future__ import annotations
@@ -32,7 +33,15 @@ _TIMED_FAULTS = {
     "gps_loss": FaultKind.GPS_NO_FIX,
     "gps_degraded": FaultKind.GPS_DEGRADED,
     "battery_failsafe": FaultKind.BATTERY_FAILSAFE,
+    "refuse_arm": FaultKind.ARM_REFUSED,
     "duplicate_sysid": FaultKind.DUPLICATE_SYSID,
+}
+#: How each timed fault flag is written (a duration of 0 or none: until the end).
+_FAULT_SPECS = {
+    "link_cut": "T:DURATION[@I]",
+    "gps_loss": "T:DURATION[@I]",
+    "gps_degraded": "T:DURATION[@I]",
+    "refuse_arm": "T[:DURATION][@I]",
 }
 
 
@@ -93,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     faults.add_argument("--jitter", type=float, default=0.0, metavar="MS")
     timed = p.add_argument_group("timed faults (simulated seconds; @I: one vehicle, else all)")
     for name in _TIMED_FAULTS:
-        spec = "T:DURATION[@I]" if name in ("link_cut", "gps_loss", "gps_degraded") else "T[@I]"
+        spec = _FAULT_SPECS.get(name, "T[@I]")
         timed.add_argument("--" + name.replace("_", "-"), action="append", default=[], metavar=spec)
     p.add_argument(
         "--duration", type=float, help="stop after this many simulated seconds (default: run)"

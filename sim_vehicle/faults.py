@@ -6,8 +6,8 @@ It is sans-I/O: :meth:`LinkShaper.admit` says whether a packet passes and after 
 asyncio adapter does the waiting. Every random draw comes from the generator it is given, so a run
 is reproducible from its seed.
 
-Vehicle-level faults (death, GPS loss, battery failsafe, a duplicate system id) act on the vehicle
-or the swarm; :class:`FaultEvent` schedules any of them at a simulated time.
+Vehicle-level faults (death, GPS loss, battery failsafe, a refused arm, a duplicate system id) act
+on the vehicle or the swarm; :class:`FaultEvent` schedules any of them at a simulated time.
 """
 
 from __future__ import annotations
@@ -101,6 +101,7 @@ class FaultKind(enum.Enum):
     GPS_NO_FIX = "gps_no_fix"  # arg: duration (s), 0 = until the end
     BATTERY_FAILSAFE = "battery_failsafe"
     DUPLICATE_SYSID = "duplicate_sysid"
+    ARM_REFUSED = "arm_refused"  # arg: duration (s), 0 = until the end
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import contextlib
 import heapq
 import itertools
 import logging
+import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -330,6 +331,23 @@ class Swarm:
     def gps_restore(self, index: int) -> None:
         self._set_gps(index, GpsFault.OK)
 
+    def refuse_arm(
+        self, index: int, reason: str | None = None, duration_s: float | None = None
+    ) -> None:
+        """Make vehicle ``index`` refuse to arm, for ``duration_s`` or until :meth:`allow_arm`.
+
+        An arm-time check fails (ArduCopter: COMMAND_ACK FAILED and STATUSTEXT "Arm: Safety
+        Switch"; PX4: TEMPORARILY_REJECTED and "Arming denied: calibrating"; ``reason``
+        replaces the check's text) while the pre-arm checks, and SYS_STATUS's PREARM health bit,
+        keep passing. A forced arm gets through on ArduCopter only, as on the real autopilots.
+        """
+        v = self.fleet.vehicles[index]
+        until = self.fleet.time_s + duration_s if duration_s else math.inf
+        v.refuse_arm(v.flavour.arm_check_reason if reason is None else reason, until)
+
+    def allow_arm(self, index: int) -> None:
+        self.fleet.vehicles[index].allow_arm()
+
     def battery_failsafe(self, index: int) -> None:
         """Drain vehicle ``index``'s battery below its low threshold: its failsafe reacts."""
         self.fleet.vehicles[index].inject_battery_failsafe()
@@ -381,6 +399,8 @@ class Swarm:
                 self.gps_loss(i, GpsFault.NO_FIX, event.duration_s or None)
             elif kind is FaultKind.BATTERY_FAILSAFE:
                 self.battery_failsafe(i)
+            elif kind is FaultKind.ARM_REFUSED:
+                self.refuse_arm(i, duration_s=event.duration_s or None)
             elif kind is FaultKind.DUPLICATE_SYSID:
                 self.spawn_duplicate(i)
             log.info("fault %s applied to vehicle %d at t=%.2f s", kind.value, i, self.fleet.time_s)

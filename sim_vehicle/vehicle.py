@@ -176,6 +176,9 @@ class Vehicle:
         self.gcs_failsafe = False
         self.battery_failsafe = False
         self.gps_failsafe = False
+        #: Reason an arm-time check fails (fault injection), until ``_arm_refused_until``.
+        self.arm_refusal: str | None = None
+        self._arm_refused_until = math.inf
         self._takeoff_alt_m = 0.0
         self._disarm_at: float | None = None
         self._last_setpoint_at = -math.inf
@@ -397,6 +400,10 @@ class Vehicle:
             if reason is not None:
                 self._event(Event.ARM_REFUSED, reason)
                 return self.flavour.arm_refused_result
+        refusal = self.arm_check_failure(now)
+        if refusal is not None and not (force and self.flavour.forced_arm_skips_arm_checks):
+            self._event(Event.ARM_REFUSED, refusal)
+            return self.flavour.arm_refused_result
         self.armed = True
         self._event(Event.ARMED)
         self._set_nav(Nav.GROUND)
@@ -514,6 +521,19 @@ class Vehicle:
             if self.flying:
                 self.gps_failsafe = True
                 self._failsafe(FailsafeAction.LAND)
+
+    def refuse_arm(self, reason: str, until_s: float = math.inf) -> None:
+        """Fail an arm-time check with ``reason`` until ``until_s``; pre-arm checks still pass."""
+        self.arm_refusal = reason
+        self._arm_refused_until = until_s
+
+    def allow_arm(self) -> None:
+        self.arm_refusal = None
+        self._arm_refused_until = math.inf
+
+    def arm_check_failure(self, now: float) -> str | None:
+        """The failing arm-time check at ``now``, if any."""
+        return self.arm_refusal if now < self._arm_refused_until else None
 
     def inject_battery_failsafe(self) -> None:
         """Drain the battery just below the low threshold; the next logic step reacts."""

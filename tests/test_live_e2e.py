@@ -394,21 +394,11 @@ async def test_malformed_traffic_changes_only_counters(tmp_path: Path) -> None:
     assert_all_landed(flight)
 
 
-def _refuse_to_arm(swarm: Swarm, index: int) -> None:
-    """Make one emulated vehicle refuse every arm request (a hardware safety switch, say)."""
-    vehicle = swarm.vehicle(index)
-
-    def refuse(_now: float, *, force: bool = False) -> int:
-        del force
-        return vehicle.flavour.arm_refused_result
-
-    vehicle.arm = refuse
-
-
 @pytest.mark.parametrize("on_failure", ["continue", "abort"])
 async def test_vehicle_refusing_to_arm(tmp_path: Path, on_failure: str) -> None:
     async def refuse(swarm: Swarm, _service: MissionService) -> None:
-        _refuse_to_arm(swarm, 1)  # system id 2
+        # System id 2: ArduCopter's arm-time safety-switch check fails, its pre-arm checks pass.
+        swarm.refuse_arm(1)
 
     flight = await fly(
         tmp_path,
@@ -421,6 +411,7 @@ async def test_vehicle_refusing_to_arm(tmp_path: Path, on_failure: str) -> None:
     assert failure is not None
     assert failure.startswith("arm refused")
     assert "MAV_CMD_COMPONENT_ARM_DISARM -> FAILED" in failure
+    assert "vehicle says: 'Arm: Safety Switch'" in failure
     assert any(e.startswith("vehicle 2 FAILED: arm refused") for _, e in service.events)
     if on_failure == "continue":
         assert sup.phase is SwarmPhase.DONE

@@ -60,8 +60,9 @@ def test_no_traceback_from_the_installed_entry_point() -> None:
 def test_fault_flags_become_scheduled_events() -> None:
     args = build_parser().parse_args(
         ["--count", "4", "--kill", "30@2", "--link-cut", "20:5", "--gps-degraded", "40:10@1",
-         "--battery-failsafe", "60", "--duplicate-sysid", "10@0", "--loss", "5", "--latency",
-         "80", "--jitter", "20", "--gcs-failsafe", "rtl", "--param", "GUID_TIMEOUT=2"]
+         "--battery-failsafe", "60", "--duplicate-sysid", "10@0", "--refuse-arm", "0@3",
+         "--refuse-arm", "5:30", "--loss", "5", "--latency", "80", "--jitter", "20",
+         "--gcs-failsafe", "rtl", "--param", "GUID_TIMEOUT=2"]
     )  # fmt: skip
     config = config_from_args(args)
     events = {(e.kind, e.at_s, e.index, e.duration_s) for e in config.fault_events}
@@ -71,6 +72,8 @@ def test_fault_flags_become_scheduled_events() -> None:
         (FaultKind.GPS_DEGRADED, 40.0, 1, 10.0),
         (FaultKind.BATTERY_FAILSAFE, 60.0, None, 0.0),
         (FaultKind.DUPLICATE_SYSID, 10.0, 0, 0.0),
+        (FaultKind.ARM_REFUSED, 0.0, 3, 0.0),
+        (FaultKind.ARM_REFUSED, 5.0, None, 30.0),
     }
     assert (config.faults.loss, config.faults.latency_s, config.faults.jitter_s) == (
         0.05,

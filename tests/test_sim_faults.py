@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from protocols.mavlink.codec import Packer
 from protocols.mavlink.transport import UdpEndpoint
 from sim_vehicle.config import SwarmConfig
-from sim_vehicle.faults import GpsFault, LinkFaults
+from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault, LinkFaults
 from sim_vehicle.server import Swarm
 
 MAV = mavlink2
@@ -198,6 +198,62 @@ def test_battery_failsafe_is_reported_and_lands() -> None:
                 )
             )
             await swarm.wait_until(lambda: not swarm.truth(0).armed, timeout_s=20)
+
+    asyncio.run(main())
+
+
+@pytest.mark.parametrize(
+    ("flavour", "refused", "text"),
+    [
+        ("ardupilot", MAV.MAV_RESULT_FAILED, "Arm: Safety Switch"),
+        ("px4", MAV.MAV_RESULT_TEMPORARILY_REJECTED, "Arming denied: calibrating"),
+    ],
+)
+def test_a_refused_arm_is_acked_and_explained_while_the_prearm_bit_is_set(
+    flavour: str, refused: int, text: str
+) -> None:
+    async def main() -> None:
+        async with swarm_and_gcs(flavour=flavour) as (swarm, gcs):
+            interval = (MAV.MAVLINK_MSG_ID_SYS_STATUS, 2e5)
+            assert await gcs.command(swarm, 0, MAV.MAV_CMD_SET_MESSAGE_INTERVAL, *interval) == 0
+            if flavour == "ardupilot":
+                assert await gcs.command(swarm, 0, MAV.MAV_CMD_DO_SET_MODE, 1, 4) == 0
+            swarm.refuse_arm(0, duration_s=4.0)
+            until = swarm.fleet.time_s + 4.0
+            arm = MAV.MAV_CMD_COMPONENT_ARM_DISARM
+            assert await gcs.command(swarm, 0, arm, 1) == refused
+            await gcs.wait(lambda: any(m.text == text for m in gcs.of("STATUSTEXT")))
+            # The pre-arm checks pass all along: only the arm request is refused.
+            seen = len(gcs.of("SYS_STATUS"))
+            await gcs.wait(lambda: len(gcs.of("SYS_STATUS")) > seen)
+            health = gcs.of("SYS_STATUS")[-1].onboard_control_sensors_health
+            assert health & MAV.MAV_SYS_STATUS_PREARM_CHECK
+            assert not swarm.truth(0).armed
+            await swarm.wait_until(lambda: swarm.fleet.time_s >= until, timeout_s=5)
+            assert await gcs.command(swarm, 0, arm, 1) == MAV.MAV_RESULT_ACCEPTED
+            await swarm.wait_until(lambda: swarm.truth(0).armed, timeout_s=5)
+            # Until further notice, and given its own reason.
+            assert await gcs.command(swarm, 0, arm, 0) == MAV.MAV_RESULT_ACCEPTED
+            swarm.refuse_arm(0, reason="Leaning")
+            assert await gcs.command(swarm, 0, arm, 1) == refused
+            await gcs.wait(lambda: gcs.of("STATUSTEXT")[-1].text.endswith(": Leaning"))
+            swarm.allow_arm(0)
+            assert await gcs.command(swarm, 0, arm, 1) == MAV.MAV_RESULT_ACCEPTED
+
+    asyncio.run(main())
+
+
+def test_a_scheduled_arm_refusal_starts_at_its_time_and_ends_after_its_duration() -> None:
+    async def main() -> None:
+        event = FaultEvent(at_s=1.0, kind=FaultKind.ARM_REFUSED, index=1, duration_s=2.0)
+        async with swarm_and_gcs(flavour="px4", count=2, fault_events=(event,)) as (swarm, _gcs):
+            vehicle = swarm.vehicle(1)
+            assert vehicle.arm_check_failure(swarm.fleet.time_s) is None
+            await swarm.wait_until(lambda: swarm.fleet.time_s >= 1.0, timeout_s=5)
+            assert vehicle.arm_check_failure(swarm.fleet.time_s) == "calibrating"
+            assert swarm.vehicle(0).arm_check_failure(swarm.fleet.time_s) is None
+            await swarm.wait_until(lambda: swarm.fleet.time_s >= 3.0, timeout_s=5)
+            assert vehicle.arm_check_failure(swarm.fleet.time_s) is None
 
     asyncio.run(main())
 

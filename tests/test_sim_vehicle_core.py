@@ -128,6 +128,40 @@ def test_arducopter_start_up_sequence_and_refusals_follow_sitl() -> None:
     assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, *takeoff) == ACCEPTED
 
 
+@pytest.mark.parametrize(
+    ("flavour", "refused", "text", "forced"),
+    [
+        ("ardupilot", MAV.MAV_RESULT_FAILED, "Arm: Safety Switch", ACCEPTED),
+        ("px4", MAV.MAV_RESULT_TEMPORARILY_REJECTED, "Arming denied: calibrating",
+         MAV.MAV_RESULT_TEMPORARILY_REJECTED),
+    ],
+)  # fmt: skip
+def test_a_failing_arm_time_check_refuses_arming_while_the_prearm_bit_is_set(
+    flavour: str, refused: int, text: str, forced: int
+) -> None:
+    h = Harness(flavour=flavour)
+    h.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, MAV.MAVLINK_MSG_ID_SYS_STATUS, 1e5)
+    h.run(0.5)
+    if flavour == "ardupilot":
+        assert h.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED) == ACCEPTED
+    v = h.v()
+    until = h.now + 3.0
+    v.refuse_arm(v.flavour.arm_check_reason, until_s=until)
+    arm = MAV.MAV_CMD_COMPONENT_ARM_DISARM
+    assert h.command(arm, 1) == refused
+    assert h.texts()[-1] == text
+    assert h.sent("STATUSTEXT")[-1].severity == MAV.MAV_SEVERITY_CRITICAL
+    h.run(0.5)
+    assert h.sent("SYS_STATUS")[-1].onboard_control_sensors_health & MAV.MAV_SYS_STATUS_PREARM_CHECK
+    assert not v.armed
+    # ArduCopter's forced arm runs only the mandatory checks; PX4 refuses before any check it skips.
+    assert h.command(arm, 1, 21196) == forced
+    assert h.command(arm, 0, 21196) == ACCEPTED
+    assert h.command(arm, 1) == refused
+    h.run_until(lambda: h.now >= until, 5.0)
+    assert h.command(arm, 1) == ACCEPTED  # the refusal has expired
+
+
 def test_an_armed_vehicle_that_does_not_take_off_disarms_itself() -> None:
     h = Harness(flavour="ardupilot")
     h.run(0.2)

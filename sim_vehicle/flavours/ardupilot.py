@@ -135,6 +135,11 @@ class ArduPilotFlavour(Flavour):
     flight_sw_version = (4 << 24) | (7 << 16)
     estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
     arm_refused_result = MAV.MAV_RESULT_FAILED
+    # AP_Arming_Copter::arm_checks (run by AP_Arming::arm after the pre-arm checks) ends with the
+    # hardware safety switch: check_failed(true, "Safety Switch"), prefixed "Arm: " while arming.
+    # A forced arm runs only the mandatory checks, not arm_checks.
+    arm_check_reason = "Safety Switch"
+    forced_arm_skips_arm_checks = True
     disarm_refused_result = MAV.MAV_RESULT_FAILED
     takeoff_refused_result = MAV.MAV_RESULT_FAILED
     mode_refused_result = MAV.MAV_RESULT_FAILED

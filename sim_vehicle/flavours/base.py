@@ -158,6 +158,11 @@ class Flavour(ABC):
     flight_sw_version: int
     estimator_msg_id: int
     arm_refused_result: int
+    #: What a failing arm-time check (run on an arm request, after the pre-arm checks, which
+    #: keep passing) reports by default: the reason of :meth:`Swarm.refuse_arm`.
+    arm_check_reason: str
+    #: A forced arm (param2 = 21196) skips the arm-time checks.
+    forced_arm_skips_arm_checks: bool
     disarm_refused_result: int
     takeoff_refused_result: int
     mode_refused_result: int

@@ -163,7 +163,12 @@ class PX4Flavour(Flavour):
     # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255).
     flight_sw_version = (1 << 24) | (15 << 16) | 255
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    # Commander answers TRANSITION_DENIED of an arm request with TEMPORARILY_REJECTED.
     arm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
+    # Commander::arm refuses "Arming denied: calibrating" before any check that force skips; the
+    # SYS_STATUS pre-arm bit comes from the health and arming checks, which still pass.
+    arm_check_reason = "calibrating"
+    forced_arm_skips_arm_checks = False
     disarm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
     takeoff_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
     mode_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
