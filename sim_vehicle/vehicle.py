@@ -423,13 +423,11 @@ class Vehicle:
         self._set_nav(Nav.FALLING if self.flying else Nav.GROUND)
         return MAV.MAV_RESULT_ACCEPTED
 
-    def takeoff(self, _now: float, alt_m: float) -> int:
-        if not (math.isfinite(alt_m) and alt_m > 0.0):
-            default = self.tuning.default_takeoff_alt_m
-            if default is None:
-                return MAV.MAV_RESULT_DENIED
-            alt_m = default
-        if alt_m > _MAX_TAKEOFF_ALT_M:
+    def takeoff(self, _now: float, param7: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF; the flavour says what its altitude (param7) means."""
+        height = -float(self.dyn.pos_ned[self.body][2])
+        alt_m = self.flavour.takeoff_target_m(param7, self.tuning, self.origin[2], height)
+        if alt_m is None or alt_m > _MAX_TAKEOFF_ALT_M:
             return MAV.MAV_RESULT_DENIED
         reason = None
         takeoff_mode = self.flavour.takeoff_mode
@@ -446,6 +444,16 @@ class Vehicle:
             return self.flavour.takeoff_refused_result
         if takeoff_mode is not None:
             self.mode = self.flavour.mode(takeoff_mode)
+        if math.isnan(param7):
+            self._event(Event.TAKEOFF_DEFAULT_ALT, f"{alt_m - height:.1f}")
+        if alt_m < height:
+            self._event(Event.TAKEOFF_ALREADY_HIGHER)  # it does not descend
+        if alt_m <= height + _TAKEOFF_DONE_MARGIN_M:
+            # Nothing to climb: the takeoff is complete where the vehicle stands.
+            after = self.flavour.after_takeoff_mode
+            if after is not None:
+                self.mode = self.flavour.mode(after)
+            return MAV.MAV_RESULT_ACCEPTED
         self._start_takeoff(alt_m)
         return MAV.MAV_RESULT_ACCEPTED
 
@@ -707,7 +715,10 @@ class Vehicle:
             )  # fmt: skip
 
     def _event(self, event: Event, detail: str = "") -> None:
-        severity, text = self.flavour.status_text(event, detail)
+        report = self.flavour.status_text(event, detail)
+        if report is None:
+            return
+        severity, text = report
         self._outbox.append(
             MAV.MAVLink_statustext_message(
                 severity=severity, text=text.encode()[:50], id=0, chunk_seq=0

@@ -88,7 +88,10 @@ async def swarm_and_gcs(**config):
 async def fly(swarm: Swarm, gcs: Gcs, index: int = 0) -> None:
     ok = MAV.MAV_RESULT_ACCEPTED
     assert await gcs.command(swarm, index, MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ok
-    assert await gcs.command(swarm, index, MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3) == ok
+    # 3 m: above home for ArduCopter; PX4 reads param7 as AMSL (the home is on the ground).
+    truth = swarm.truth(index)
+    alt = 3.0 if swarm.config.flavour == "ardupilot" else truth.home[2] + 3.0
+    assert await gcs.command(swarm, index, MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == ok
     await swarm.wait_until(lambda: swarm.truth(index).nav == "hold", timeout_s=10)
 
 

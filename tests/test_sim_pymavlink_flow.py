@@ -131,7 +131,9 @@ def px4_flow(p: Probe) -> dict:
     p.wait("ESTIMATOR_STATUS", lambda m: m.flags & MAV.ESTIMATOR_POS_HORIZ_ABS)
     assert p.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
     p.wait("HEARTBEAT", lambda m: m.base_mode & ARMED)
-    result = {"takeoff_s": takeoff_seconds(p, (0, 0, 0, 0, 0, 0, 2.0), 2.0)}
+    # PX4 reads param7 as an altitude AMSL: 2 m above where the vehicle stands, as QGC sends it.
+    amsl_m = p.wait("GLOBAL_POSITION_INT").alt / 1000.0 + 2.0
+    result = {"takeoff_s": takeoff_seconds(p, (0, 0, 0, 0, 0, 0, amsl_m), 2.0)}
     loiter = (4 << 16) | (3 << 24)
     p.wait("HEARTBEAT", lambda m: m.custom_mode == loiter)
     # OFFBOARD needs setpoints first.

@@ -105,9 +105,15 @@ class Harness:
         if v.flavour.name == "ardupilot":
             assert self.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED, index=index) == ACCEPTED
         assert self.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1, index=index) == ACCEPTED
-        takeoff = (0, 0, 0, 0, 0, 0, alt_m)
+        takeoff = (0, 0, 0, 0, 0, 0, takeoff_param7(v, alt_m))
         assert self.command(MAV.MAV_CMD_NAV_TAKEOFF, *takeoff, index=index) == ACCEPTED
         self.run_until(lambda: v.nav.value == "hold", 10.0)
+
+
+def takeoff_param7(v, height_m: float) -> float:
+    """MAV_CMD_NAV_TAKEOFF param7 for ``height_m`` above the vehicle: ArduCopter reads it as a
+    height above home, PX4 as an altitude AMSL (QGroundControl adds the vehicle's own)."""
+    return height_m if v.flavour.name == "ardupilot" else v.truth().alt_amsl_m + height_m
 
 
 def test_arducopter_start_up_sequence_and_refusals_follow_sitl() -> None:
@@ -447,18 +453,40 @@ def test_streams_follow_requests_and_groups() -> None:
 
 
 def test_takeoff_altitude_defaults_per_flavour() -> None:
-    px4 = Harness(flavour="px4")
+    px4 = Harness(flavour="px4", params={"MIS_TAKEOFF_ALT": 3.5})
     px4.run(0.2)
     px4.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     nan_alt = (0, 0, 0, 0, 0, 0, math.nan)
     assert px4.command(MAV.MAV_CMD_NAV_TAKEOFF, *nan_alt) == ACCEPTED  # MIS_TAKEOFF_ALT
+    assert "Using default takeoff altitude: 3.5 m" in px4.texts()
     px4.run_until(lambda: px4.v().nav.value == "hold", 10.0)
-    assert -px4.v().truth().pos_ned[2] == pytest.approx(2.5, abs=0.15)
+    assert -px4.v().truth().pos_ned[2] == pytest.approx(3.5, abs=0.15)
     ap = Harness(flavour="ardupilot")
     ap.run(0.2)
     ap.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED)
     ap.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1)
     assert ap.command(MAV.MAV_CMD_NAV_TAKEOFF, *nan_alt) == MAV.MAV_RESULT_DENIED
+
+
+def test_px4_reads_the_takeoff_altitude_as_amsl() -> None:
+    h = Harness(flavour="px4", origin=(47.397742, 8.545594, 488.0))
+    h.run(0.2)
+    v = h.v()
+    assert v.truth().alt_amsl_m == pytest.approx(488.0)
+    assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    # 4 m, read as an altitude AMSL: below the vehicle, so it stays where it is, armed, in Hold.
+    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 4.0) == ACCEPTED
+    assert h.texts()[-1] == "Already higher than takeoff altitude"
+    assert (v.mode.name, v.nav.value, v.armed) == ("AUTO.LOITER", "ground", True)
+    h.run(1.0)
+    assert v.truth().pos_ned[2] == 0.0
+    # 492 m AMSL: 4 m above this home.
+    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 492.0) == ACCEPTED
+    assert v.mode.name == "AUTO.TAKEOFF"
+    h.run_until(lambda: v.nav.value == "hold", 10.0)
+    assert v.mode.name == "AUTO.LOITER"
+    assert v.truth().alt_amsl_m == pytest.approx(492.0, abs=0.15)
+    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, math.inf) == MAV.MAV_RESULT_DENIED
 
 
 def test_runs_are_deterministic_for_a_seed() -> None:

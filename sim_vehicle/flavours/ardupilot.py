@@ -192,6 +192,12 @@ class ArduPilotFlavour(Flavour):
             return None
         return self.decode_set_mode(int(param1), int(param2))
 
+    def takeoff_target_m(
+        self, param7: float, _tuning: Tuning, _home_amsl_m: float, _height_m: float
+    ) -> float | None:
+        # GUIDED takeoff: param7 is the altitude above home (m); ArduCopter has no default.
+        return param7 if math.isfinite(param7) and param7 > 0.0 else None
+
     def estimator_report(self, state: EstimatorState, _time_usec: int) -> MAV.MAVLink_message:
         flags = 0
         if state.attitude:
@@ -219,7 +225,7 @@ class ArduPilotFlavour(Flavour):
             airspeed_variance=0.0,
         )
 
-    def status_text(self, event: Event, detail: str = "") -> tuple[int, str]:
+    def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
         texts = {
             Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, f"PreArm: {detail}"),
             Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"),
@@ -238,4 +244,4 @@ class ArduPilotFlavour(Flavour):
             Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_CRITICAL, "GPS Glitch or Compass error"),
             Event.GPS_RESTORED: (MAV.MAV_SEVERITY_CRITICAL, "Glitch cleared"),
         }
-        return texts[event]
+        return texts.get(event)

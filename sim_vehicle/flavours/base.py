@@ -75,6 +75,8 @@ class Event(enum.Enum):
     DISARMED = "disarmed"
     ARM_REFUSED = "arm_refused"
     TAKEOFF_REFUSED = "takeoff_refused"
+    TAKEOFF_DEFAULT_ALT = "takeoff_default_alt"
+    TAKEOFF_ALREADY_HIGHER = "takeoff_already_higher"
     TAKEOFF_DONE = "takeoff_done"
     LANDED = "landed"
     MODE_REFUSED = "mode_refused"
@@ -93,7 +95,8 @@ class Tuning:
 
     limits: Limits
     takeoff_speed_m_s: float
-    #: Takeoff altitude when the command gives none (None: a takeoff must give one).
+    #: Takeoff height above the current position when the command gives none (PX4
+    #: MIS_TAKEOFF_ALT; None: a takeoff must give one).
     default_takeoff_alt_m: float | None
     land_speed_m_s: float
     land_speed_high_m_s: float
@@ -191,11 +194,20 @@ class Flavour(ABC):
         """The mode a MAV_CMD_DO_SET_MODE asks for (None if unknown or malformed)."""
 
     @abstractmethod
+    def takeoff_target_m(
+        self, param7: float, tuning: Tuning, home_amsl_m: float, height_m: float
+    ) -> float | None:
+        """Height above home a MAV_CMD_NAV_TAKEOFF climbs to, from its param7 (None: invalid).
+
+        ``height_m`` is the vehicle's current height above home. The result may be below it.
+        """
+
+    @abstractmethod
     def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message: ...
 
     @abstractmethod
-    def status_text(self, event: Event, detail: str = "") -> tuple[int, str]:
-        """Severity and text of the STATUSTEXT for ``event``."""
+    def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
+        """Severity and text of the STATUSTEXT for ``event`` (None: this autopilot is silent)."""
 
     def mode(self, name: str) -> ModeSpec:
         return self._by_name[name]

@@ -226,6 +226,16 @@ class PX4Flavour(Flavour):
             return None
         return self.decode_set_mode(int(param1), custom_mode(int(param2), int(sub)))
 
+    def takeoff_target_m(
+        self, param7: float, tuning: Tuning, home_amsl_m: float, height_m: float
+    ) -> float | None:
+        # Navigator stores param7 as the takeoff altitude AMSL (navigator_main.cpp); NaN means
+        # the current altitude plus MIS_TAKEOFF_ALT (Takeoff::set_takeoff_position).
+        if math.isnan(param7):
+            assert tuning.default_takeoff_alt_m is not None
+            return height_m + tuning.default_takeoff_alt_m
+        return param7 - home_amsl_m if math.isfinite(param7) else None
+
     def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message:
         flags = 0
         if state.attitude:
@@ -258,7 +268,7 @@ class PX4Flavour(Flavour):
             pos_vert_accuracy=0.5,
         )
 
-    def status_text(self, event: Event, detail: str = "") -> tuple[int, str]:
+    def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
         texts = {
             Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, f"Preflight Fail: {detail}"),
             Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF: GPS checks passed"),
@@ -266,6 +276,14 @@ class PX4Flavour(Flavour):
             Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarmed"),
             Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Arming denied: {detail}"),
             Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Takeoff denied: {detail}"),
+            Event.TAKEOFF_DEFAULT_ALT: (
+                MAV.MAV_SEVERITY_INFO,
+                f"Using default takeoff altitude: {detail} m",
+            ),
+            Event.TAKEOFF_ALREADY_HIGHER: (
+                MAV.MAV_SEVERITY_CRITICAL,
+                "Already higher than takeoff altitude",
+            ),
             Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
             Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landing detected"),
             Event.MODE_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Switching mode denied: {detail}"),
@@ -277,4 +295,4 @@ class PX4Flavour(Flavour):
             Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_WARNING, "GNSS data fusion stopped"),
             Event.GPS_RESTORED: (MAV.MAV_SEVERITY_INFO, "GNSS data fusion restored"),
         }
-        return texts[event]
+        return texts.get(event)
