@@ -1,0 +1,281 @@
+"""State propagation over Zenoh on loopback: N agents at 10 Hz, latency percentiles and CPU.
+
+    python -m bench.bus_bench                        # 100 agents, cells, then everyone-hears-all
+    python -m bench.bus_bench --agents 100 --window 30 --layouts cells --json out.json
+
+Setup (as deployed, scaled down to one machine): one `groundstation bus-router` process and
+`--procs` worker processes hosting the agents, each agent with its own Zenoh session in client
+mode (as one agent process per vehicle would have). Agents sit on a square grid (`--spacing`
+metres apart) and each publishes its 59-byte `VehicleState` at 10 Hz on its cell key, stamped with
+`time.time_ns()` just before `put`; publications are spread evenly over the period. Each agent
+subscribes to what it needs:
+
+- `cells`: the 3 × 3 cells (of `--cell` metres) around its own, as `groundstation agent` does;
+- `all`: every state of the mission (what an agent would do without spatial keys).
+
+Every received sample is decoded and validated (`VehicleState.decode`, as the agent's neighbour
+table does) and its latency is `time.time_ns()` at the callback minus the stamp: one clock, one
+machine. After `--warmup` seconds, each worker counts for `--window` seconds; deliveries are
+compared with what the subscriptions imply (loss). CPU is process time (user + system, from
+`resource.getrusage` in the workers and /proc/<pid>/stat for the router) over the window, as a
+fraction of one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import resource
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+RATE_HZ = 10.0
+_CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class Result:
+    layout: str
+    agents: int
+    procs: int
+    window_s: float
+    received: int
+    expected: int
+    per_agent_hz: float  # states received per agent per second
+    p50_ms: float
+    p99_ms: float
+    p999_ms: float
+    max_ms: float
+    workers_cpu_cores: float  # sum over workers of CPU time / wall time
+    router_cpu_cores: float
+    cpu_us_per_delivery: float  # all processes' CPU per delivered state
+    publish_lag_p99_ms: float  # how late the publishers were against their schedule
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime + stime
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def grid(n: int, spacing_m: float) -> np.ndarray:
+    side = math.ceil(math.sqrt(n))
+    k = np.arange(n)
+    return np.column_stack([(k % side) * spacing_m, (k // side) * spacing_m, np.full(n, 10.0)])
+
+
+def expected_senders(pos: np.ndarray, cell_m: float, layout: str) -> np.ndarray:
+    """For each agent, how many other agents' states its subscriptions bring."""
+    from protocols.bus import keys
+
+    cells = [keys.cell_of(x, y, cell_m) for x, y, _ in pos]
+    if layout == "all":
+        return np.full(len(pos), len(pos) - 1)
+    out = []
+    for i, c in enumerate(cells):
+        block = set(keys.cells_around(c))
+        out.append(sum(1 for j, cj in enumerate(cells) if j != i and cj in block))
+    return np.array(out)
+
+
+def worker(
+    indices: list[int],
+    pos: np.ndarray,
+    args: dict,
+    ready: mp.Barrier,
+    done: mp.Barrier,
+    out: mp.Queue,
+) -> None:
+    """Host some agents: one session each, their subscriptions, and their 10 Hz publications."""
+    from protocols.bus import keys
+    from protocols.bus.config import BusConfig
+    from protocols.bus.payload import Phase, VehicleState
+    from protocols.bus.session import open_session
+
+    mission, cell_m, layout = args["mission"], args["cell_m"], args["layout"]
+    bus = BusConfig(mode="client", connect=(args["router"],), multicast=False)
+    lock = threading.Lock()
+    latencies: list[int] = []
+    window = [0, 0]  # stamps of the measured publications: [start, end) in UNIX ns
+    bad = [0]
+
+    def receiver(own: int):
+        def on_sample(sample) -> None:
+            now = time.time_ns()
+            try:
+                state = VehicleState.decode(sample.payload.to_bytes())
+            except ValueError:
+                bad[0] += 1
+                return
+            if state.sysid == own:  # its own state, in its own cell: dropped, as by the agent
+                return
+            if window[0] <= state.stamp_ns < window[1]:
+                with lock:
+                    latencies.append(now - state.stamp_ns)
+
+        return on_sample
+
+    sessions, publishers, subscribers = [], [], []
+    for i in indices:
+        s = open_session(bus)
+        sessions.append(s)
+        cell = keys.cell_of(pos[i, 0], pos[i, 1], cell_m)
+        publishers.append(s.declare_publisher(keys.state_key(mission, i + 1, cell),
+                                              express=args["express"]))  # fmt: skip
+        on_sample = receiver(i + 1)
+        if layout == "all":
+            subscribers.append(s.declare_subscriber(keys.all_states(mission), on_sample))
+        else:
+            subscribers += [s.declare_subscriber(keys.cell_states(mission, c), on_sample)
+                            for c in keys.cells_around(cell)]  # fmt: skip
+    ready.wait()
+    period_ns = int(1e9 / RATE_HZ)
+    offset_ns = [int(period_ns * k / len(indices)) for k in range(len(indices))]
+    t0 = time.time_ns() + period_ns
+    warm_end = t0 + int(args["warmup_s"] * 1e9)
+    end = warm_end + int(args["window_s"] * 1e9)
+    window[:] = [warm_end, end]
+    seq = 0
+    lags: list[int] = []
+    cpu_start = wall_start = None
+    while True:
+        base = t0 + seq * period_ns
+        if base >= end:
+            break
+        if cpu_start is None and base >= warm_end:
+            r = resource.getrusage(resource.RUSAGE_SELF)
+            cpu_start, wall_start = r.ru_utime + r.ru_stime, time.monotonic()
+        for k, (i, pub) in enumerate(zip(indices, publishers, strict=True)):
+            due = base + offset_ns[k]
+            delay = (due - time.time_ns()) / 1e9
+            if delay > 0:
+                time.sleep(delay)
+            stamp = time.time_ns()
+            if warm_end <= stamp < end:
+                lags.append(stamp - due)
+            x, y, z = pos[i]
+            pub.put(VehicleState(i + 1, 1, seq, stamp, Phase.COVERING, (x, y, z),
+                                 (0.0, 0.0, 0.0)).encode())  # fmt: skip
+        seq += 1
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = r.ru_utime + r.ru_stime - cpu_start
+    wall = time.monotonic() - wall_start
+    time.sleep(0.5)  # the window's last states still in flight are counted (by their stamps)
+    done.wait()  # nobody tears down (undeclares) while another still measures
+    for sub in subscribers:
+        sub.undeclare()
+    for s in sessions:
+        s.close()
+    with lock:
+        lat = np.array(latencies, dtype=np.int64)
+    out.put({"lat_ns": lat.tobytes(), "lag_ns": np.array(lags, dtype=np.int64).tobytes(),
+             "cpu_s": cpu, "wall_s": wall, "bad": bad[0]})  # fmt: skip
+
+
+def run(layout: str, args: argparse.Namespace) -> Result:
+    exe = shutil.which("groundstation", path=str(Path(sys.executable).parent)) or "groundstation"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([exe, "bus-router", "--listen", endpoint], stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    try:
+        assert "listening" in router.stdout.readline()
+        pos = grid(args.agents, args.spacing)
+        shared = {"mission": f"bench{uuid.uuid4().hex[:8]}", "cell_m": args.cell,
+                  "layout": layout, "router": endpoint, "warmup_s": args.warmup,
+                  "window_s": args.window, "express": args.express}  # fmt: skip
+        ctx = mp.get_context("spawn")
+        ready = ctx.Barrier(args.procs + 1)
+        done = ctx.Barrier(args.procs)
+        out = ctx.Queue()
+        chunks = np.array_split(np.arange(args.agents), args.procs)
+        procs = [ctx.Process(target=worker, args=(c.tolist(), pos, shared, ready, done, out))
+                 for c in chunks]  # fmt: skip
+        for p in procs:
+            p.start()
+        ready.wait()
+        time.sleep(1.0 / RATE_HZ + args.warmup)  # the bench's own schedule, not a sync
+        router_cpu0, t0 = cpu_seconds(router.pid), time.monotonic()
+        time.sleep(args.window)
+        router_cpu = (cpu_seconds(router.pid) - router_cpu0) / (time.monotonic() - t0)
+        results = [out.get(timeout=args.window + 120) for _ in procs]
+        for p in procs:
+            p.join(timeout=30)
+    finally:
+        router.terminate()
+        router.wait(timeout=20)
+    run.raw = results  # for a closer look from a shell
+    lat = np.concatenate([np.frombuffer(r["lat_ns"], dtype=np.int64) for r in results]) / 1e6
+    lag = np.concatenate([np.frombuffer(r["lag_ns"], dtype=np.int64) for r in results]) / 1e6
+    window = float(np.mean([r["wall_s"] for r in results]))
+    workers_cpu = sum(r["cpu_s"] for r in results) / window
+    expected = int(expected_senders(pos, args.cell, layout).sum() * RATE_HZ * args.window)
+    received = len(lat)
+    return Result(
+        layout=layout,
+        agents=args.agents,
+        procs=args.procs,
+        window_s=round(window, 2),
+        received=received,
+        expected=expected,
+        per_agent_hz=round(received / args.agents / window, 1),
+        p50_ms=round(float(np.percentile(lat, 50)), 3),
+        p99_ms=round(float(np.percentile(lat, 99)), 3),
+        p999_ms=round(float(np.percentile(lat, 99.9)), 3),
+        max_ms=round(float(lat.max()), 3),
+        workers_cpu_cores=round(workers_cpu, 3),
+        router_cpu_cores=round(router_cpu, 3),
+        cpu_us_per_delivery=round(1e6 * (workers_cpu + router_cpu) / (received / window), 2),
+        publish_lag_p99_ms=round(float(np.percentile(lag, 99)), 3),
+    )
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--agents", type=int, default=100)
+    parser.add_argument("--procs", type=int, default=4, help="worker processes (default 4)")
+    parser.add_argument("--spacing", type=float, default=20.0, help="grid spacing, m")
+    parser.add_argument("--cell", type=float, default=43.0, help="cell side, m (paper-live's)")
+    parser.add_argument("--layouts", nargs="+", choices=("cells", "all"), default=["cells", "all"])
+    parser.add_argument("--warmup", type=float, default=3.0)
+    parser.add_argument("--window", type=float, default=20.0)
+    parser.add_argument("--express", action="store_true", help="express publishers (no batching)")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    print(f"{args.agents} agents at {RATE_HZ:g} Hz in {args.procs} processes, one client session "
+          f"each, through one bus-router; grid {args.spacing:g} m, cells {args.cell:g} m; "
+          f"{os.cpu_count()} cores")  # fmt: skip
+    results = []
+    for layout in args.layouts:
+        r = run(layout, args)
+        results.append(r)
+        loss = 1.0 - r.received / r.expected
+        print(f"{layout:5s}: {r.per_agent_hz:7.1f} states/s per agent, loss {100 * loss:5.2f} %, "
+              f"latency p50 {r.p50_ms:.3f} p99 {r.p99_ms:.3f} p99.9 {r.p999_ms:.3f} max "
+              f"{r.max_ms:.1f} ms; CPU workers {r.workers_cpu_cores:.2f} + router "
+              f"{r.router_cpu_cores:.2f} cores = {r.cpu_us_per_delivery:.1f} us per delivery; "
+              f"publish lag p99 {r.publish_lag_p99_ms:.2f} ms")  # fmt: skip
+    if args.json is not None:
+        args.json.write_text(json.dumps([asdict(r) for r in results], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
