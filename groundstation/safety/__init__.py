@@ -1,17 +1,20 @@
 """Collision avoidance and flight limits: control-barrier-function filters on OSQP (paper Sec. IV).
 
 Pure: numpy, scipy.sparse and OSQP; no I/O, no asyncio. See `filter` for the API and the
-fallback semantics, `barriers` for the rows and `qp` for the OSQP problem.
+fallback semantics, `barriers` for the rows, `obstacles` for the rows against vehicles that do
+not take our inputs and `qp` for the OSQP problem.
 """
 
 from .config import DEFAULTS, SafetyConfig, parse_safety
 from .filter import FilterCounters, FilterResult, FilterStatus, SafetyFilter
+from .obstacles import Obstacles
 
 __all__ = [
     "DEFAULTS",
     "FilterCounters",
     "FilterResult",
     "FilterStatus",
+    "Obstacles",
     "SafetyConfig",
     "SafetyFilter",
     "parse_safety",

@@ -37,7 +37,7 @@ from .config import SafetyConfig
 SPEED_POLYGON_SIDES = 8  # a multiple of 4, so that the x and y axes are face normals
 # Robots closer than this fraction of d_safe count as coincident: the pair has no direction, and
 # the row uses +z for the lower index (i climbs, j descends) with ‖d‖ floored here.
-_COINCIDENT = 1e-9
+COINCIDENT = 1e-9
 
 
 @dataclass(frozen=True)
@@ -167,7 +167,7 @@ def pair_terms(
     d = positions[i] - positions[j]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
     h = dist * dist - d_safe * d_safe
-    floor = _COINCIDENT * d_safe
+    floor = COINCIDENT * d_safe
     apart = dist > floor
     safe_dist = np.where(apart, dist, floor)
     normal = np.where(apart[:, None], d / safe_dist[:, None], np.array([0.0, 0.0, 1.0]))

@@ -5,9 +5,10 @@ with its metres-per-unit scale). The defaults are the single source of truth (th
 fields); they keep the filter on and every limit finite:
 
     mode = "decentralized"   eq. 13, one QP per robot; "centralized" is eq. 12; "off" drops the
-                             pair barriers (no collision avoidance) but keeps every limit below:
-                             speed, climb, altitude floor and ceiling, and the geofence are
-                             always on
+                             collision barriers (pairs and obstacles: no collision avoidance,
+                             offline analysis only; a live mission refuses it) but keeps every
+                             limit below: speed, climb, altitude floor and ceiling, and the
+                             geofence are always on
     d_safe = 0.3             minimum distance between any two robots (3-D, altitude included)
     alpha = "linear"         class-K function α(h) = alpha_gain·h; "cubic" is alpha_gain·h³
     alpha_gain = 4.0         1/s for "linear": h shrinks at most like e^(−alpha_gain·t); a loop
@@ -18,6 +19,12 @@ fields); they keep the filter on and every limit finite:
     z_min = 0.2, z_max = 3.0 altitude floor and ceiling, units (z_min > 0: Assumption 1)
     fence_margin = 0.05      the geofence is the domain shrunk by this on every side, units
     horizon_s = 1.0          pairs closer than d_safe + 2·v·horizon_s are always neighbours
+    obstacle_accel = 2.0     units/s²: bound on the acceleration of a vehicle we do not control
+                             (an obstacle, `obstacles`); covers its velocity changing within a
+                             period and the margin of a stale measurement (½·a·age²). Set it to
+                             the vehicles' limit (ArduCopter WPNAV_ACCEL, PILOT_ACCEL_Z; PX4
+                             MPC_ACC_HOR, MPC_ACC_UP_MAX) in domain units; 0 trusts the measured
+                             velocity to stay constant
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ _BOUNDS: dict[str, dict[str, float]] = {
     "z_max": {"gt": 0.0},
     "fence_margin": {"ge": 0.0},
     "horizon_s": {"gt": 0.0},
+    "obstacle_accel": {"ge": 0.0},
 }
 _SECTION = "safety"
 
@@ -57,6 +65,7 @@ class SafetyConfig:
     z_max: float = 3.0
     fence_margin: float = 0.05
     horizon_s: float = 1.0
+    obstacle_accel: float = 2.0
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():

@@ -1,18 +1,22 @@
 """The safety filter: every nominal velocity passes through it (paper Sec. IV, eqs. 12 and 13).
 
 `SafetyFilter(config, domain, period_s=None)` keeps its OSQP problems between ticks.
-- `filter(positions, u_nominal, radii)`: the whole fleet, in the configured mode.
-- `filter_robot(position, u_nominal, radius, neighbour_positions, neighbour_radii)`: eq. 13 for one
-  robot from its neighbours' states only (the decentralised agent's call). Given the same
-  neighbours it returns what `filter` returns for that robot in decentralized mode.
+- `filter(positions, u_nominal, radii, obstacles=None)`: the whole fleet, in the configured mode.
+- `filter_robot(position, u_nominal, radius, neighbour_positions, neighbour_radii,
+  obstacles=None)`: eq. 13 for one robot from its neighbours' states only (the decentralised
+  agent's call). Given the same neighbours and obstacles it returns what `filter` returns for
+  that robot in decentralized mode.
+`obstacles` (`Obstacles`): vehicles that do not take our inputs, with their measured velocities.
+Each robot near one takes the whole barrier condition against it (`obstacles` derives the row),
+in both modes; in centralized mode those rows are single-robot rows of eq. 12.
 
 Neighbours N_i: robots whose sensing disks overlap robot i's (the paper's set), plus every robot
 closer (3-D) than `safety_reach` = d_safe + 2·v·horizon_s, since two low robots can be dangerously
 close with disjoint disks. Centralized mode (eq. 12) couples every pair; it keeps the rows of all
 pairs closer than the redundancy radius r* (farther ones are implied by the speed limits, see
-`barriers`), so it is eq. 12 over all pairs, exactly. Pair rows ask for PAIR_MARGIN = 1e-9 more
-than the barrier condition where that keeps u = 0 feasible, so round-off cannot leave a pair on
-the wrong side.
+`barriers`), so it is eq. 12 over all pairs, exactly. Pair and obstacle rows ask for
+PAIR_MARGIN = 1e-9 more than the barrier condition where that keeps u = 0 feasible, so round-off
+cannot leave a pair on the wrong side.
 
 Per robot result:
 - "inactive": û_i already satisfies every row; u_safe = û_i exactly (decentralized), or the
@@ -20,20 +24,24 @@ Per robot result:
 - "active": the QP changed the input and every row holds (to 1e-6, speed units);
 - "infeasible": the fallback was used, in one of two ways.
   Slack: a robot with a barrier already negative (inside d_safe of someone, below the floor,
-  above the ceiling or outside the fence) may have no input satisfying all rows. For exactly those
-  robots the slack σ_i ≥ 0 is switched on in every pair row: it costs c_i·σ_i + σ_i² with
+  above the ceiling or outside the fence), or with an obstacle row that u = 0 does not meet (an
+  obstacle coming at it), may have no input satisfying all rows. For exactly those robots the
+  slack σ_i ≥ 0 is switched on in every pair and obstacle row: it costs c_i·σ_i + σ_i² with
   c_i = 1e3·(v + ‖û_i‖), an exact penalty, so σ_i = 0 whenever the rows can be met and otherwise
-  the robot leaves as fast as its limits allow, violating the pair rows as little as possible.
-  Speed, altitude and fence rows are never relaxed (they are always feasible, `barriers`). Every
-  other robot's QP is feasible at u = 0 (all its barriers are ≥ 0), so the problem always is.
-  Status "infeasible" iff σ_i > 1e-6.
+  the robot leaves as fast as its limits allow, violating its collision rows (one σ_i for all of
+  them) as little as possible. Speed, altitude and fence rows are never relaxed (they are always
+  feasible, `barriers`). Every other robot's QP is feasible at u = 0 (all its barriers are ≥ 0
+  and no obstacle row asks it to move), so the problem always is. Status "infeasible" iff
+  σ_i > 1e-6; `counters.obstacle_infeasible` counts those that had an obstacle row.
   Hover: if OSQP's result cannot be trusted for a robot (`qp`: no solved status, or neither a
   verified polish nor the tightest tolerance; or a row of it violated by more than 1e-6, or x not
   finite), the robot gets u = 0, which satisfies
-  its half of every pair row with h ≥ 0 and every box row inside the box. In centralized mode the
-  rows couple robots, so an untrusted result makes every robot hover.
+  its half of every pair row with h ≥ 0 and every box row inside the box (not an obstacle row
+  that asks it to move: against a moving obstacle hover is the last resort, not a safe input).
+  In centralized mode the rows couple robots, so an untrusted result makes every robot hover.
 min_barrier_i = min of h_ij over the pairs the filter considered (N_i, and in centralized mode
-also the robots within r*); +inf when there are none ("alone").
+also the robots within r*) and of h_ik over its obstacle neighbours (on the obstacle's margin
+D(τ), see `obstacles`); +inf when there are none ("alone").
 """
 
 from __future__ import annotations
@@ -61,7 +69,8 @@ from .barriers import (
     speed_bound,
 )
 from .config import SafetyConfig
-from .qp import SOLVED_INACCURATE, VARS, QPSolution, SlotQP
+from .obstacles import Obstacles, ObstacleTerms, obstacle_terms
+from .qp import PLACEHOLDER, SOLVED_INACCURATE, VARS, QPSolution, SlotQP
 
 ACCEPT_TOL = 1e-6  # largest row violation (speed units) accepted from OSQP
 # Pair rows ask for this much more (speed units, see `_with_margin`), so that round-off in a
@@ -95,6 +104,7 @@ class FilterCounters:
     relaxed: int = 0  # ... of which solved with σ_i > SLACK_TOL
     hovered: int = 0  # ... of which given u = 0
     inaccurate: int = 0  # solves accepted as "solved inaccurate" after the residual check
+    obstacle_infeasible: int = 0  # infeasible robot-ticks of robots with an obstacle row
 
 
 @dataclass(frozen=True)
@@ -110,11 +120,25 @@ class FilterResult:
 
 @dataclass(frozen=True)
 class _Rows:
-    """Pair rows of eq. 13 for the robots 0 … n_ego − 1: nᵀu_ego ≥ b."""
+    """Single-robot rows for the robots 0 … n_ego − 1: nᵀu_ego ≥ b (eq. 13 halves, obstacles)."""
 
     ego: np.ndarray
     normal: np.ndarray
     bound: np.ndarray
+
+    def __add__(self, other: _Rows) -> _Rows:
+        return _Rows(
+            np.concatenate([self.ego, other.ego]),
+            np.concatenate([self.normal, other.normal]),
+            np.concatenate([self.bound, other.bound]),
+        )
+
+    def met(self, u: np.ndarray) -> np.ndarray:
+        """(rows,) whether u (N, 3) meets each row."""
+        return np.einsum("ij,ij->i", self.normal, u[self.ego]) >= self.bound
+
+
+_NO_ROWS = _Rows(np.zeros(0, dtype=np.intp), np.zeros((0, 3)), np.zeros(0))
 
 
 class SafetyFilter:
@@ -136,17 +160,24 @@ class SafetyFilter:
         self._fleet_qp: SlotQP | None = None
         self._robot_qp: SlotQP | None = None
         self._pattern = np.zeros(0, dtype=np.int64)  # centralized: pair codes i·N + j of the slots
+        self._solo_capacity = 0  # centralized: obstacle-row slots per robot
 
     @property
     def counters(self) -> FilterCounters:
         return self._counters
 
     def filter(
-        self, positions: np.ndarray, u_nominal: np.ndarray, radii: np.ndarray
+        self,
+        positions: np.ndarray,
+        u_nominal: np.ndarray,
+        radii: np.ndarray,
+        *,
+        obstacles: Obstacles | None = None,
     ) -> FilterResult:
         """Filter every robot's nominal input.
 
-        positions (N, 3) domain units; u_nominal (N, 3) units/s; radii (N,) sensing radii.
+        positions (N, 3) domain units; u_nominal (N, 3) units/s; radii (N,) sensing radii;
+        obstacles: vehicles to keep clear of that do not take our inputs (None: no obstacles).
         """
         pos, u_nom, radii = _check(positions, u_nominal, radii)
         n = len(pos)
@@ -156,21 +187,44 @@ class SafetyFilter:
         i, j = neighbour_pairs(pos, radii, reach)
         terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
         barrier = min_barrier(n, terms)
+        obstacle = self._obstacle_terms(pos, radii, obstacles, barrier)
         if n == 0:
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
         box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
+        terms, obstacle = self._enforced(pos, terms, obstacle)
+        solo = _obstacle_rows(obstacle, box, self.config.max_speed)
+        candidates = _candidates(n, terms, box, obstacle)
         if centralized:
-            return self._centralized(pos, u_nom, terms, box, barrier)
-        terms = self._enforced(pos, terms)
+            return self._centralized(pos, u_nom, terms, solo, box, barrier, candidates)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
-        return self._decentralized(u_nom, terms, rows, box, barrier, fleet=True)
+        return self._decentralized(u_nom, rows, solo, box, barrier, candidates, fleet=True)
 
-    def _enforced(self, pos: np.ndarray, terms: PairTerms) -> PairTerms:
-        """The pair rows to enforce: none when mode is "off" (the limits stay on regardless)."""
+    def _obstacle_terms(
+        self,
+        pos: np.ndarray,
+        radii: np.ndarray,
+        obstacles: Obstacles | None,
+        barrier: np.ndarray,
+    ) -> ObstacleTerms | None:
+        """The robots' rows against `obstacles`; their h also lowers `barrier` (in place)."""
+        if obstacles is None or not len(obstacles):
+            return None
+        c = self.config
+        terms = obstacle_terms(
+            pos, radii, obstacles, d_safe=c.d_safe, accel=c.obstacle_accel,
+            horizon_s=c.horizon_s, alpha=self.alpha, v=self.v,
+        )  # fmt: skip
+        np.minimum.at(barrier, terms.ego, terms.h)
+        return terms
+
+    def _enforced(
+        self, pos: np.ndarray, terms: PairTerms, obstacle: ObstacleTerms | None
+    ) -> tuple[PairTerms, ObstacleTerms | None]:
+        """The collision rows to enforce: none when mode is "off" (the limits stay on)."""
         if self.config.mode != "off":
-            return terms
+            return terms, obstacle
         none = np.zeros(0, dtype=np.intp)
-        return pair_terms(pos, none, none, self.config.d_safe, self.alpha, self.v)
+        return pair_terms(pos, none, none, self.config.d_safe, self.alpha, self.v), None
 
     def filter_robot(
         self,
@@ -179,12 +233,15 @@ class SafetyFilter:
         radius: float,
         neighbour_positions: np.ndarray,
         neighbour_radii: np.ndarray,
+        *,
+        obstacles: Obstacles | None = None,
     ) -> FilterResult:
         """Eq. 13 for one robot from its neighbours' states (any superset of N_i will do).
 
         position (3,), u_nominal (3,), radius: the robot's; neighbour_positions (K, 3) and
-        neighbour_radii (K,): the others it knows of. Returns a FilterResult of length 1. Uses
-        eq. 13 whatever the mode ("off": the limits alone, no pair rows).
+        neighbour_radii (K,): the others it knows of, which filter their inputs too; obstacles:
+        those that do not (any superset of the near ones). Returns a FilterResult of length 1.
+        Uses eq. 13 whatever the mode ("off": the limits alone, no collision rows).
         """
         nb = np.asarray(neighbour_positions, dtype=float).reshape(-1, 3)
         pos, u_nom, radii = _check(
@@ -201,27 +258,32 @@ class SafetyFilter:
         i = np.zeros(len(j), dtype=np.intp)
         terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
         barrier = np.array([terms.h.min() if len(j) else np.inf])
-        terms = self._enforced(pos, terms)
+        obstacle = self._obstacle_terms(pos[:1], radii[:1], obstacles, barrier)
+        terms, obstacle = self._enforced(pos, terms, obstacle)
         box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
-        return self._decentralized(u_nom, terms, rows, box, barrier, fleet=False)
+        solo = _obstacle_rows(obstacle, box, self.config.max_speed)
+        candidates = _candidates(1, terms, box, obstacle)
+        return self._decentralized(u_nom, rows, solo, box, barrier, candidates, fleet=False)
 
     # -- eq. 13 ---------------------------------------------------------------------------------
 
     def _decentralized(
         self,
         u_nom: np.ndarray,
-        terms: PairTerms,
-        rows: _Rows,
+        pair_rows: _Rows,
+        solo: _Rows,
         box: BoxBounds,
         barrier: np.ndarray,
+        candidates: np.ndarray,
         *,
         fleet: bool,
     ) -> FilterResult:
+        """Eq. 13: the pair halves and the obstacle rows are all single-robot rows (slots)."""
         n = len(u_nom)
+        rows = pair_rows + solo
         feasible = _box_feasible(u_nom, box, self.polygon)
-        violated = np.einsum("ij,ij->i", rows.normal, u_nom[rows.ego]) < rows.bound
-        feasible[rows.ego[violated]] = False
+        feasible[rows.ego[~rows.met(u_nom)]] = False
         code = np.where(feasible, 0, 1)
         if feasible.all():
             return self._result(u_nom.copy(), barrier, code, np.zeros(n))
@@ -253,7 +315,6 @@ class SafetyFilter:
         slot_lo = np.full(qp.slots, -np.inf)
         slot_lo[slot] = rows.bound[order]
 
-        candidates = _candidates(n, terms, box)
         sol = qp.solve(
             self._cost(u_nom),
             *self._box_rows(box, candidates),
@@ -269,7 +330,7 @@ class SafetyFilter:
         relaxed = ~hover & ~feasible & (slack > SLACK_TOL)
         code[relaxed | hover] = 2
         self._count(solves=1, relaxed=int(relaxed.sum()), hovered=int(hover.sum()))
-        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0))
+        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0), solo)
 
     # -- eq. 12 ---------------------------------------------------------------------------------
 
@@ -278,8 +339,10 @@ class SafetyFilter:
         pos: np.ndarray,
         u_nom: np.ndarray,
         terms: PairTerms,
+        solo: _Rows,
         box: BoxBounds,
         barrier: np.ndarray,
+        candidates: np.ndarray,
     ) -> FilterResult:
         n = len(pos)
         keep = terms.needed(self.v)
@@ -292,8 +355,10 @@ class SafetyFilter:
         keep = bound > implied
         i, j, normal, bound = i[keep], j[keep], normal[keep], bound[keep]
         du = u_nom[i] - u_nom[j]
-        if _box_feasible(u_nom, box, self.polygon).all() and np.all(
-            np.einsum("ij,ij->i", normal, du) >= bound
+        if (
+            _box_feasible(u_nom, box, self.polygon).all()
+            and np.all(np.einsum("ij,ij->i", normal, du) >= bound)
+            and solo.met(u_nom).all()
         ):
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
 
@@ -301,15 +366,23 @@ class SafetyFilter:
         slot = np.searchsorted(self._pattern, codes)
         known = slot < len(self._pattern)
         known[known] = self._pattern[slot[known]] == codes[known]
+        degree = np.bincount(solo.ego, minlength=n)
+        need = int(degree.max(initial=0))
         qp = self._fleet_qp
-        if qp is None or qp.n != n or not known.all():
+        if qp is None or qp.n != n or not known.all() or need > self._solo_capacity:
             # Slots for every pair that could need a row within _LOOKAHEAD_S at the largest
-            # closing speed, so that the pattern rarely has to grow.
+            # closing speed, so that the pattern rarely has to grow; obstacle rows get the
+            # same number of slots per robot, grown geometrically (as eq. 13's slots).
             ahead = self.r_star + 2.0 * self.v * _LOOKAHEAD_S
             ai, aj = pairs_within(pos, np.full(n, 0.5 * ahead))
             self._pattern = np.union1d(codes, ai.astype(np.int64) * n + aj)
             pi, pj = self._pattern // n, self._pattern % n
-            qp = self._fleet_qp = SlotQP(n, self.polygon.normals, pi, pj, interleave=False)
+            if need > self._solo_capacity:
+                self._solo_capacity = max(need, math.ceil(_GROWTH * self._solo_capacity))
+            solo_ego = np.repeat(np.arange(n), self._solo_capacity)
+            qp = self._fleet_qp = SlotQP(
+                n, self.polygon.normals, pi, pj, interleave=False, solo_ego=solo_ego
+            )
             self._count(setups=1)
             slot = np.searchsorted(self._pattern, codes)
         values = qp.placeholder.copy()
@@ -317,22 +390,36 @@ class SafetyFilter:
         values[slot, 4:7] = -normal
         slot_lo = np.full(qp.slots, -np.inf)
         slot_lo[slot] = bound
+        order = np.argsort(solo.ego, kind="stable")
+        ego = solo.ego[order]
+        first_row = np.concatenate([[0], np.cumsum(degree)[:-1]])
+        solo_slot = ego * self._solo_capacity + np.arange(len(ego)) - first_row[ego]
+        solo_values = np.tile(PLACEHOLDER, (qp.solos, 1))
+        solo_values[solo_slot, :3] = solo.normal[order]
+        solo_lo = np.full(qp.solos, -np.inf)
+        solo_lo[solo_slot] = solo.bound[order]
 
-        candidates = _candidates(n, terms, box)
-        sol = qp.solve(self._cost(u_nom), *self._box_rows(box, candidates), slot_lo, values)
+        sol = qp.solve(
+            self._cost(u_nom),
+            *self._box_rows(box, candidates),
+            slot_lo,
+            values,
+            solo_lo=solo_lo,
+            solo_values=solo_values,
+        )
         u, slack, trusted = self._accept(sol, n)
         if not trusted.all():
             u[:] = 0.0
             slack[:] = 0.0
             code = np.full(n, 2)
             self._count(solves=1, hovered=n)
-            return self._result(u, barrier, code, slack)
+            return self._result(u, barrier, code, slack, solo)
         change = np.max(np.abs(u - u_nom), axis=1)
         code = np.where(change <= UNCHANGED_TOL * np.maximum(1.0, np.max(np.abs(u_nom), 1)), 0, 1)
         relaxed = candidates & (slack > SLACK_TOL)
         code[relaxed] = 2
         self._count(solves=1, relaxed=int(relaxed.sum()))
-        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0))
+        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0), solo)
 
     # -- shared ---------------------------------------------------------------------------------
 
@@ -365,9 +452,21 @@ class SafetyFilter:
         self._counters = replace(c, **{k: getattr(c, k) + v for k, v in increments.items()})
 
     def _result(
-        self, u: np.ndarray, barrier: np.ndarray, code: np.ndarray, slack: np.ndarray
+        self,
+        u: np.ndarray,
+        barrier: np.ndarray,
+        code: np.ndarray,
+        slack: np.ndarray,
+        solo: _Rows = _NO_ROWS,
     ) -> FilterResult:
-        self._count(ticks=1, active=int(np.sum(code == 1)), infeasible=int(np.sum(code == 2)))
+        """`solo`: the obstacle rows, to count the infeasible robots that had one."""
+        infeasible = code == 2
+        self._count(
+            ticks=1,
+            active=int(np.sum(code == 1)),
+            infeasible=int(infeasible.sum()),
+            obstacle_infeasible=int(np.unique(solo.ego[infeasible[solo.ego]]).size),
+        )
         status = tuple(_STATUS[c] for c in code.tolist())
         return FilterResult(u, barrier, status, slack, self._counters)
 
@@ -404,6 +503,16 @@ def _split_rows(terms: PairTerms, v: float, box: BoxBounds, max_speed: float) ->
     return _Rows(ego[mask], normal[mask], bound[mask])
 
 
+def _obstacle_rows(obstacle: ObstacleTerms | None, box: BoxBounds, max_speed: float) -> _Rows:
+    """The obstacle rows (each robot takes the whole condition), less the implied ones."""
+    if obstacle is None:
+        return _NO_ROWS
+    ego, normal = obstacle.ego, obstacle.normal
+    bound = _with_margin(obstacle.bound)
+    mask = bound > floor(normal, box.lo[ego, 0], box.hi[ego, 0], max_speed)
+    return _Rows(ego[mask], normal[mask], bound[mask])
+
+
 def _with_margin(bound: np.ndarray) -> np.ndarray:
     """bound + PAIR_MARGIN, but never above 0 where the barrier is still ≥ 0 (bound ≤ 0): u = 0
     must stay feasible there, or a robot held on two sides at h = 0 would have no input."""
@@ -416,10 +525,15 @@ def _box_feasible(u: np.ndarray, box: BoxBounds, polygon: SpeedPolygon) -> np.nd
     return np.all((values >= box.lo) & (values <= box.hi), axis=1)
 
 
-def _candidates(n: int, terms: PairTerms, box: BoxBounds) -> np.ndarray:
-    """Robots with a negative barrier: the only ones whose QP may be infeasible (slack on)."""
+def _candidates(
+    n: int, terms: PairTerms, box: BoxBounds, obstacle: ObstacleTerms | None
+) -> np.ndarray:
+    """Robots for which u = 0 may break a row: a negative barrier, or an obstacle row with a
+    positive bound (an obstacle coming at it). The only ones whose QP may be infeasible."""
     out = box.outside[:n].copy()
     inside = terms.h < 0.0
     for side in (terms.i[inside], terms.j[inside]):
         out[side[side < n]] = True
+    if obstacle is not None:
+        out[obstacle.ego[(obstacle.h < 0.0) | (obstacle.bound > 0.0)]] = True
     return out

@@ -5,7 +5,9 @@ Variables, robot-major: x = [u_x, u_y, u_z, σ] per robot (σ ≥ 0 is the robot
   per robot (`box_rows` of them): σ_i in [0, 0] (slack off) or [0, ∞) (slack on); u_z in its
     bounds; n_kᵀu_xy in its bounds for each face pair k of the speed polygon;
   pair slots: n_sᵀu_ego + σ_ego ≥ b_s (eq. 13, one robot per row) or
-    n_sᵀ(u_ego − u_other) + σ_ego + σ_other ≥ b_s (eq. 12, two robots per row).
+    n_sᵀ(u_ego − u_other) + σ_ego + σ_other ≥ b_s (eq. 12, two robots per row);
+  solo slots (eq. 12 only): n_sᵀu_ego + σ_ego ≥ b_s, a robot's row against an obstacle (in eq. 13
+    those are ordinary slots).
 A slot that carries no pair this tick is a placeholder: bounds (−∞, ∞) and its stored (nonzero)
 values, so the pattern never changes when the set of pairs does; only values and bounds are
 updated (`update(q, l, u, Ax)`). The pattern is built from COO triplets straight into CSC, so no
@@ -37,7 +39,7 @@ import scipy.sparse as sp
 
 VARS = 4  # u_x, u_y, u_z, σ
 SLACK_WEIGHT = 1.0  # w, keeps the problem strictly convex in σ
-_PLACEHOLDER = np.array([0.5, 0.5, 0.5, 1.0])  # any nonzero values: the row is unbounded
+PLACEHOLDER = np.array([0.5, 0.5, 0.5, 1.0])  # any nonzero values: the row is unbounded
 EPS_LADDER = (1e-2, 1e-4, 1e-6, 1e-9)  # ADMM tolerances, tried in turn until verified
 KKT_TOL = 1e-9  # primal and dual-sign tolerance of a verified block polish
 _APART = 0.25  # unverified blocks up to this fraction of the problem are solved on their own
@@ -81,6 +83,7 @@ class SlotQP:
 
     slot_ego (S,): the robot of each slot; slot_other (S,) or None: the second robot (eq. 12).
     With `interleave` (eq. 13) slot_ego must be sorted; robots may have different slot counts.
+    solo_ego (So,) or None: the robot of each solo slot (eq. 12 only), after the pair slots.
     """
 
     def __init__(
@@ -92,9 +95,15 @@ class SlotQP:
         *,
         interleave: bool,
         adaptive_rho: bool = False,
+        solo_ego: np.ndarray | None = None,
     ) -> None:
+        if solo_ego is None:
+            solo_ego = np.zeros(0, dtype=np.intp)
+        if interleave and len(solo_ego):
+            raise ValueError("eq. 13 takes single-robot rows as slots, not solo slots")
         self.n = n
         self.slots = len(slot_ego)
+        self.solos = len(solo_ego)
         self.box_rows = 2 + len(polygon_normals)
         self.entries_per_slot = VARS if slot_other is None else 2 * VARS
         self.interleave = interleave
@@ -117,7 +126,8 @@ class SlotQP:
         else:
             self.box_row = robots[:, None] * B + np.arange(B)
             self.slot_row = n * B + np.arange(self.slots)
-        self.m = n * B + self.slots
+        self.solo_row = n * B + self.slots + np.arange(self.solos)
+        self.m = n * B + self.slots + self.solos
 
         rows, cols, vals = [], [], []
 
@@ -137,10 +147,13 @@ class SlotQP:
         slot_r = np.repeat(self.slot_row, self.entries_per_slot)
         slot_c = np.stack([VARS * o[:, None] + np.arange(VARS) for o in owners], axis=1)
         self.placeholder = np.tile(
-            np.concatenate([_PLACEHOLDER, _PLACEHOLDER * [-1, -1, -1, 1]][: len(owners)]),
+            np.concatenate([PLACEHOLDER, PLACEHOLDER * [-1, -1, -1, 1]][: len(owners)]),
             (self.slots, 1),
         )
         add(slot_r, slot_c.reshape(-1), self.placeholder.reshape(-1))
+        self._solo_offset = sum(len(r) for r in rows)
+        solo_c = VARS * solo_ego[:, None] + np.arange(VARS)
+        add(np.repeat(self.solo_row, VARS), solo_c.reshape(-1), np.tile(PLACEHOLDER, self.solos))
         r, c = np.concatenate(rows), np.concatenate(cols)
         self._coo_values = np.concatenate(vals)
         order = sp.csc_matrix(
@@ -161,6 +174,7 @@ class SlotQP:
         self._owner = np.empty(self.m, dtype=np.intp)
         self._owner[self.box_row] = robots[:, None]
         self._owner[self.slot_row] = slot_ego
+        self._owner[self.solo_row] = solo_ego
         self._slot_ego = slot_ego
         self._second = None if slot_other is None else (self.slot_row, slot_other)
         if interleave:  # where each COO entry sits in the robots' dense (n, R, VARS) blocks
@@ -204,6 +218,8 @@ class SlotQP:
         *,
         first_rung: int = 0,
         warm: tuple[np.ndarray, np.ndarray] | None = None,
+        solo_lo: np.ndarray | None = None,
+        solo_values: np.ndarray | None = None,
     ) -> QPSolution:
         """Update this tick's values and solve, warm-started from the last solution (or `warm`).
 
@@ -211,7 +227,8 @@ class SlotQP:
         slot_values: (S, entries_per_slot) coefficients in the layout of the constructor;
         needed: (n,) bool, the robots whose result will be used (default all), for eq. 13's
         block polish (the others are reported as not polished); first_rung: where to start on
-        EPS_LADDER; warm: (x (n, VARS), y (m,)) to start from.
+        EPS_LADDER; warm: (x (n, VARS), y (m,)) to start from; solo_lo (So,) and solo_values
+        (So, VARS): the solo slots' bounds and coefficients (needed when there are solo slots).
         """
         lo, hi = self._l, self._u
         lo[self.box_row] = box_lo
@@ -219,7 +236,13 @@ class SlotQP:
         lo[self.slot_row] = slot_lo
         hi[self.slot_row] = np.inf
         values = self._coo_values
-        values[self._slot_offset :] = slot_values.reshape(-1)
+        values[self._slot_offset : self._solo_offset] = slot_values.reshape(-1)
+        if self.solos:
+            if solo_lo is None or solo_values is None:
+                raise ValueError("this problem has solo slots: give solo_lo and solo_values")
+            lo[self.solo_row] = solo_lo
+            hi[self.solo_row] = np.inf
+            values[self._solo_offset :] = solo_values.reshape(-1)
         self._A.data[:] = values[self._perm]
         q = q.reshape(self.n, VARS)
         if not self._adaptive:
@@ -320,7 +343,8 @@ class SlotQP:
         return x, status, trusted, polished, iterations
 
     def _slot_values(self) -> np.ndarray:
-        return self._coo_values[self._slot_offset :].reshape(self.slots, self.entries_per_slot)
+        values = self._coo_values[self._slot_offset : self._solo_offset]
+        return values.reshape(self.slots, self.entries_per_slot)
 
     def _subproblem(self, robots: np.ndarray) -> SlotQP:
         """A new eq. 13 problem with the blocks of `robots` only (same slots per robot).
