@@ -168,13 +168,27 @@ AUTOPILOT_COMPID = MAV.MAV_COMP_ID_AUTOPILOT1
 
 @dataclass(frozen=True)
 class FleetSnapshot:
-    """The fleet at one instant, as arrays in the order of ``sysids``."""
+    """The fleet at one instant, as arrays in the order of ``sysids``.
+
+    vel_domain: the velocity measured with each position (GLOBAL_POSITION_INT vx, vy, vz) in
+    domain units/s (None: not measured, zero). airborne: as last reported, armed and not landed
+    (None: all airborne, the cautious reading); a vehicle on the ground is never an obstacle.
+    """
 
     t: float
     sysids: np.ndarray  # (N,) int
     pos_domain: np.ndarray  # (N, 3) domain units; NaN rows where no position was ever received
     position_age_s: np.ndarray  # (N,) inf where never
     link_age_s: np.ndarray  # (N,) since any message
+    vel_domain: np.ndarray | None = None  # (N, 3) units/s
+    airborne: np.ndarray | None = None  # (N,) bool
+
+    def __post_init__(self) -> None:
+        n = len(self.sysids)
+        if self.vel_domain is None:
+            object.__setattr__(self, "vel_domain", np.zeros((n, 3)))
+        if self.airborne is None:
+            object.__setattr__(self, "airborne", np.ones(n, dtype=bool))
 
     def index(self) -> dict[int, int]:
         return {int(s): i for i, s in enumerate(self.sysids)}
@@ -225,16 +239,20 @@ class Fleet:
         vs = [self.vehicles[s] for s in ids]
         n = len(vs)
         raw = np.array(
-            [(v.lat_e7, v.lon_e7, v.rel_alt_mm, v.position_at, v.last_rx) for v in vs],
+            [(v.lat_e7, v.lon_e7, v.rel_alt_mm, v.position_at, v.last_rx, *v.vel_ned_cm_s)
+             for v in vs],
             dtype=float,
-        ).reshape(n, 5)
+        ).reshape(n, 8)  # fmt: skip
         pos = self.frame.domain_from_geodetic(raw[:, 0] * 1e-7, raw[:, 1] * 1e-7, raw[:, 2] * 1e-3)
         never = ~np.isfinite(raw[:, 3])
         pos[never] = np.nan
+        on_ground = MAV.MAV_LANDED_STATE_ON_GROUND
         return FleetSnapshot(
             t=now,
             sysids=np.array(ids, dtype=int),
             pos_domain=pos.reshape(n, 3),
             position_age_s=now - raw[:, 3],
             link_age_s=now - raw[:, 4],
+            vel_domain=self.frame.domain_from_vel_ned(raw[:, 5:8] * 0.01),
+            airborne=np.array([v.armed and v.landed_state != on_ground for v in vs], dtype=bool),
         )

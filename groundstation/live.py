@@ -24,10 +24,15 @@ from .supervisor import Supervisor
 
 
 def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
-    """The scenario with its [mission] and [safety]; ConfigError if there is no [mission]."""
+    """The scenario with its [mission] and [safety]; ConfigError if there is no [mission] or if
+    the safety filter is off (no collision avoidance: offline analysis only)."""
     scenario = load_scenario(path)
     if scenario.mission is None:
         raise ConfigError("mission", f"{path} has no [mission] section (needed to fly it)")
+    if scenario.safety.mode == "off":
+        raise ConfigError(
+            "safety.mode", '"off" has no collision avoidance: offline analysis only, never flown'
+        )
     return scenario, scenario.mission, scenario.safety
 
 

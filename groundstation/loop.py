@@ -7,6 +7,15 @@ For the vehicles that take setpoints (``controlled``), by the age of their posit
 - lost (> lost_after_s, or no valid position): out of the computation, so the others re-cover
   its area (the paper's redundancy); it is sent zero velocity, which is what it gets if its link
   comes back, and it rejoins the computation with its first fresh position.
+Obstacles: a lost vehicle that was last seen airborne (its GCS-loss failsafe may be landing it or
+taking it home) and every airborne vehicle that does not take our setpoints (``others``: landing,
+in RTL, launching, not ours) are passed to the filter as `Obstacles` at their last position, with
+their last measured velocity and the age of that measurement. The others keep clear of them (the
+whole barrier row, margin d_safe + ½·obstacle_accel·age², `safety.obstacles`) and re-cover their
+area (they are not in the coverage computation). One is forgotten after ``forget_after_s``: the
+mission's ``obstacle_timeout_s``, or sooner once its margin would exceed the domain's diagonal
+(it could then be anywhere in it, and the row would only push every robot at the fence).
+A vehicle on the ground (disarmed, or landed) is not an obstacle.
 Modes: HOLD (zero nominal velocity), STAGE (fly to the scenario's start positions), COVER (eq. 9).
 Vehicles marked ``descend`` instead sink straight down toward ``z_land`` (a managed descent before
 LAND: the optimum nests vehicles above each other closer than d_safe horizontally, so letting the
@@ -18,6 +27,7 @@ if it is inside d_safe. Nothing non-finite leaves: such a row becomes zero veloc
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -25,7 +35,7 @@ import numpy as np
 from .coverage.engine import CoverageProblem, evaluate
 from .fleet import FleetSnapshot
 from .frames import MissionFrame
-from .safety import SafetyConfig, SafetyFilter
+from .safety import Obstacles, SafetyConfig, SafetyFilter
 
 #: Staging: proportional gain toward the start position, 1/s (speed limits apply after it).
 STAGE_GAIN = 0.5
@@ -57,8 +67,10 @@ class TickResult:
     pos_domain: np.ndarray  # (M, 3) NaN where lost
     H: float  # of the vehicles in the computation (nan if none)
     speed_max: float  # max ‖u‖ sent (after the filter) over the driven vehicles, units/s
-    min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over the filter's pairs (inf if none)
+    min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over the filter's pairs (inf if none),
+    # and of the obstacles' barriers (on their margin, `safety.obstacles`)
     active: int  # vehicles in the computation
+    obstacles: int  # vehicles passed to the filter as obstacles
     newest_rx: float  # arrival time of the newest position used (for latency)
     nonfinite: int
 
@@ -75,6 +87,7 @@ class ControlLoop:
         period_s: float,
         stale_after_s: float = 1.0,
         lost_after_s: float = 3.0,
+        obstacle_timeout_s: float = 30.0,
         margin_m: float = 0.0,
     ) -> None:
         """``margin_m``: kept beyond d_safe. The filter's barrier assumes ẋ = u exactly; a real
@@ -90,6 +103,11 @@ class ControlLoop:
         self._h_offset = filter_config.d_safe**2 - safety.d_safe**2
         self.stale_after_s = stale_after_s
         self.lost_after_s = lost_after_s
+        d = problem.domain
+        diagonal = math.sqrt((d.x_max - d.x_min) ** 2 + (d.y_max - d.y_min) ** 2 + safety.z_max**2)
+        a = safety.obstacle_accel
+        outgrown = math.sqrt(2.0 * diagonal / a) if a > 0 else math.inf  # ½·a·τ² = diagonal
+        self.forget_after_s = min(obstacle_timeout_s, outgrown)
         # Link-side limits in m/s, applied again after the filter as a last line of defence.
         self.max_speed_m_s = safety.max_speed * frame.scale_m
         self.max_climb_m_s = safety.max_climb * frame.scale_m
@@ -101,6 +119,23 @@ class ControlLoop:
         health = np.where(age <= self.stale_after_s, Health.FRESH, Health.STALE)
         return np.where(valid & (age <= self.lost_after_s), health, Health.LOST)
 
+    def obstacles(
+        self, snap: FleetSnapshot, health: np.ndarray, others: FleetSnapshot | None
+    ) -> Obstacles:
+        """The lost airborne vehicles of ``snap`` and the airborne ones of ``others``, unless
+        forgotten (measurement older than ``forget_after_s``)."""
+        parts = [(snap, health == Health.LOST)]
+        if others is not None:
+            parts.append((others, np.ones(len(others.sysids), dtype=bool)))
+        pos, vel, age = [], [], []
+        for part, candidate in parts:
+            valid = np.all(np.isfinite(part.pos_domain), axis=1)
+            keep = candidate & valid & part.airborne & (part.position_age_s <= self.forget_after_s)
+            pos.append(part.pos_domain[keep])
+            vel.append(part.vel_domain[keep])
+            age.append(part.position_age_s[keep])
+        return Obstacles(np.concatenate(pos), np.concatenate(vel), np.concatenate(age))
+
     def tick(
         self,
         snap: FleetSnapshot,
@@ -108,10 +143,12 @@ class ControlLoop:
         targets: np.ndarray | None = None,
         descend: np.ndarray | None = None,
         z_land: float = 0.0,
+        others: FleetSnapshot | None = None,
     ) -> TickResult:
         """Setpoints for every vehicle of ``snap``.
 
-        targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land.
+        targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land;
+        others: the known vehicles that do not take our setpoints (obstacles when airborne).
         """
         n = len(snap.sysids)
         health = self.classify(snap)
@@ -138,8 +175,10 @@ class ControlLoop:
         u_nom[~driven] = 0.0
         u = np.zeros((n, 3))
         min_h = np.inf
+        obstacles = self.obstacles(snap, health, others)
         if len(pos):
-            result = self.filter.filter(pos_eval, u_nom, self.problem.radius(pos_eval[:, 2]))
+            radii = self.problem.radius(pos_eval[:, 2])
+            result = self.filter.filter(pos_eval, u_nom, radii, obstacles=obstacles)
             u_in = np.where(driven[:, None], result.u_safe, 0.0)
             u[inside] = u_in
             finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
@@ -165,6 +204,7 @@ class ControlLoop:
             speed_max=speed_max,
             min_barrier=min_h,
             active=int(inside.sum()),
+            obstacles=len(obstacles),
             newest_rx=newest,
             nonfinite=int(bad.sum()),
         )

@@ -14,6 +14,9 @@
     tracking_margin_m = 0.2        # the live filter keeps d_safe + this (vehicles lag commands)
     stale_after_s = 1.0            # telemetry older than this: the vehicle is held at zero velocity
     lost_after_s = 3.0             # older than this: out of the computation until it returns
+    obstacle_timeout_s = 30.0      # a lost (or not ours) airborne vehicle is kept clear of, as an
+                                   # obstacle, until its telemetry is this old (its failsafe has
+                                   # landed it by then); sooner once its margin outgrows the domain
     healthy_timeout_s = 120.0      # discovery -> healthy (real SITL needs ~45 s)
     arm_timeout_s = 20.0           # retries of a refused arm until this deadline
     takeoff_timeout_s = 60.0       # refused takeoffs are retried until this deadline
@@ -69,6 +72,7 @@ class MissionConfig:
     converge_hold_s: float
     max_coverage_s: float
     end: str
+    obstacle_timeout_s: float = 30.0
     bus: BusConfig | None = None  # [mission.bus]
     agent: AgentConfig = AGENT_DEFAULTS  # [mission.agent]
 
@@ -159,6 +163,7 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         converge_hold_s=table.number("converge_hold_s", 5.0, ge=0.0),
         max_coverage_s=table.number("max_coverage_s", 600.0, gt=0.0),
         end=table.string("end", "land", choices=END_ACTIONS),
+        obstacle_timeout_s=table.number("obstacle_timeout_s", 30.0, gt=0.0),
         bus=parse_bus(table.table("bus")) if table.has("bus") else None,
         agent=parse_agent(table.table("agent")),
     )

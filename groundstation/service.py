@@ -160,6 +160,7 @@ class MissionService:
             period_s=self.config.period_s,
             stale_after_s=self.config.stale_after_s,
             lost_after_s=self.config.lost_after_s,
+            obstacle_timeout_s=self.config.obstacle_timeout_s,
             margin_m=self.config.tracking_margin_m,
         )
         with LiveRecorder(self.options.out_dir, self.scenario.path) as recorder:
@@ -282,10 +283,13 @@ class MissionService:
         self._round.clear()
         self._awaiting = set(flying)
         snap = self.fleet.snapshot(now, flying)
+        # Every other vehicle we hear (landing, in RTL, launching, not ours): an obstacle when
+        # airborne, kept clear of but not controlled.
+        others = self.fleet.snapshot(now, sorted(set(self.fleet.vehicles) - set(flying)))
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
         descend = sup.descend_mask(snap.sysids)
-        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land)
+        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), velocity_setpoint(int(sysid), vel, boot_ms))

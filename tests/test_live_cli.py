@@ -37,3 +37,13 @@ def test_commands_are_registered(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     for name in ("run", "plot", "demo"):
         assert name in out
+
+
+def test_run_refuses_the_safety_filter_off(tmp_path: Path, capsys) -> None:
+    text = (SCENARIOS / "paper-live.toml").read_text()
+    bad = tmp_path / "off.toml"
+    bad.write_text(text.replace('mode = "decentralized"', 'mode = "off"'))
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: safety.mode: ")
+    assert err.count("\n") == 1

@@ -123,3 +123,23 @@ def test_snapshot_in_domain_units_with_ages() -> None:
     assert np.all(np.isnan(snap.pos_domain[2]))
     np.testing.assert_allclose(snap.position_age_s, [1.0, 0.5, np.inf])
     assert snap.index() == {1: 0, 2: 1, 3: 2}
+
+
+def test_snapshot_carries_measured_velocity_and_airborne() -> None:
+    """GLOBAL_POSITION_INT's vx, vy, vz (NED cm/s) in domain units/s; airborne = armed and not
+    landed (EXTENDED_SYS_STATE), as last reported."""
+    fleet = Fleet(FRAME)
+    for sysid in (1, 2, 3):
+        fleet.ingest(heartbeat(sysid), 0.0)  # armed (base_mode 217)
+    msg = MAV.MAVLink_global_position_int_message(
+        10, int(FRAME.lat_deg * 1e7), int(FRAME.lon_deg * 1e7), 590000, 6000, 100, -200, 50, 0
+    )
+    fleet.ingest(packed(msg, 1), 1.0)
+    landed = MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_ON_GROUND)
+    fleet.ingest(packed(landed, 2), 1.0)
+    disarmed = MAV.MAVLink_heartbeat_message(2, 3, 81, 4, 3, 3)
+    fleet.ingest(packed(disarmed, 3), 1.0)
+    snap = fleet.snapshot(2.0)
+    # north 1 m/s, east −2 m/s, down 0.5 m/s: x (east) −0.2, y (north) 0.1, z (up) −0.05 units/s
+    np.testing.assert_allclose(snap.vel_domain[0], [-0.2, 0.1, -0.05])
+    assert snap.airborne.tolist() == [True, False, False]

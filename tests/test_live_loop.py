@@ -176,3 +176,64 @@ def test_mission_section_validation() -> None:
     with pytest.raises(ConfigError, match="origin"):
         scenario(drop="origin")
     assert dataclasses.replace(sc.mission, end="hover").end == "hover"
+
+
+def test_lost_airborne_and_uncontrolled_vehicles_are_obstacles(live) -> None:
+    """A lost vehicle last seen airborne leaves the coverage computation but stays an obstacle
+    (with its measured velocity and age) until forgotten; one on the ground never is; vehicles
+    we do not control (``others``) are obstacles when airborne. The others hold off: the robot
+    next to the obstacle is pushed away from it, on the obstacle's whole barrier row."""
+    sc, _frame, _loop = live
+    loop = ControlLoop(sc.problem, sc.safety, _frame, period_s=0.1, margin_m=0.2,
+                       obstacle_timeout_s=20.0)  # fmt: skip
+    pos = sc.positions.copy()
+    pos[4] = pos[3] + np.array([0.32, 0.0, 0.0])  # 3.2 m from vehicle 4 (d_safe 2.5 m)
+    ages = [0.0, 0.0, 0.0, 0.0, 3.5]
+    vel = np.zeros((5, 3))
+    vel[4] = [-0.05, 0.0, 0.0]  # coming at vehicle 4 at 0.5 m/s
+    lost = FleetSnapshot(10.0, np.arange(1, 6), pos, np.array(ages), np.array(ages), vel)
+    tick = loop.tick(lost, Mode.HOLD)
+    assert tick.health[4] == Health.LOST
+    assert tick.active == 4
+    assert tick.obstacles == int(3.5 <= loop.forget_after_s)
+    assert loop.forget_after_s == pytest.approx(
+        min(20.0, np.sqrt(2 * np.sqrt(3.2**2 + 2.0**2 + 3.0**2) / sc.safety.obstacle_accel))
+    )
+    slow = dataclasses.replace(sc.safety, obstacle_accel=0.01)  # margin ½·0.01·3.5² = 0.06
+    careful = ControlLoop(sc.problem, slow, _frame, period_s=0.1, margin_m=0.2)
+    tick = careful.tick(lost, Mode.HOLD)
+    assert tick.obstacles == 1
+    assert tick.u_domain[3, 0] < 0  # vehicle 4 backs away from the lost one
+    np.testing.assert_array_equal(tick.u_domain[4], 0.0)
+    grounded = dataclasses.replace(lost, airborne=np.array([True] * 4 + [False]))
+    assert careful.tick(grounded, Mode.HOLD).obstacles == 0
+    old = np.array([0.0] * 4 + [careful.forget_after_s + 0.1])
+    assert careful.tick(dataclasses.replace(lost, position_age_s=old), Mode.HOLD).obstacles == 0
+    # The same vehicle landing under its own control (not ours): fresh, airborne, an obstacle.
+    mine = FleetSnapshot(10.0, np.arange(1, 5), pos[:4], np.zeros(4), np.zeros(4))
+    theirs = FleetSnapshot(10.0, np.array([5]), pos[4:], np.zeros(1), np.zeros(1), vel[4:])
+    tick = careful.tick(mine, Mode.HOLD, others=theirs)
+    assert tick.obstacles == 1
+    assert tick.active == 4
+    assert tick.u_domain[3, 0] < 0
+    landed = dataclasses.replace(theirs, airborne=np.array([False]))
+    tick = careful.tick(mine, Mode.HOLD, others=landed)
+    assert tick.obstacles == 0
+    np.testing.assert_allclose(tick.u_domain[3], 0.0, atol=1e-9)
+
+
+def test_live_missions_refuse_the_filter_off(tmp_path: Path) -> None:
+    from groundstation.live import load_live
+
+    text = SCENARIO.read_text().replace('mode = "decentralized"', 'mode = "off"')
+    path = tmp_path / "off.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"^safety\.mode: .*offline analysis only"):
+        load_live(path)
+
+
+def test_obstacle_timeout_is_read_and_checked() -> None:
+    assert scenario().mission.obstacle_timeout_s == 30.0
+    assert scenario({"obstacle_timeout_s": 12.0}).mission.obstacle_timeout_s == 12.0
+    with pytest.raises(ConfigError, match=r"mission\.obstacle_timeout_s: must be > 0"):
+        scenario({"obstacle_timeout_s": 0.0})
