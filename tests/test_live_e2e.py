@@ -92,6 +92,7 @@ async def fly(
     flavour: str = "ardupilot",
     seed: int = 1,
     mission_changes: dict | None = None,
+    safety_changes: dict | None = None,
     swarm_changes: dict | None = None,
     during: Callable[[Swarm, MissionService], Awaitable[None]] | None = None,
     udp: bool = False,
@@ -100,6 +101,7 @@ async def fly(
     log.info("emulator seed %d", seed)
     scenario, mission, safety = load_live(SCENARIO)
     mission = dataclasses.replace(mission, **(mission_changes or {}))
+    safety = dataclasses.replace(safety, **(safety_changes or {}))
     service_box: list[MissionService] = []
     distances: list[float] = []
     frame = MissionFrame(*mission.origin, mission.scale)
