@@ -8,7 +8,9 @@ from types import MappingProxyType
 from sim_vehicle import battery
 from sim_vehicle.dynamics import Limits
 from sim_vehicle.flavours.base import (
+    COMMON_CAPABILITIES,
     MAV,
+    EstimatorFlags,
     EstimatorState,
     Event,
     FailsafeAction,
@@ -121,19 +123,30 @@ class ArduPilotFlavour(Flavour):
     waits_for_client = True
     param_bytewise = False
     sysid_param = "SYSID_THISMAV"
-    capabilities = (
-        MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-        | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    parameters = _PARAMS
+    gcs_failsafe_param_name = "FS_GCS_ENABLE"
+    gcs_failsafe_values = MappingProxyType(
+        {
+            FailsafeAction.NONE: 0,
+            FailsafeAction.RTL: 1,
+            FailsafeAction.LAND: 5,
+            FailsafeAction.HOLD: 7,
+        }
     )
+    capabilities = COMMON_CAPABILITIES | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     # 4.7.0, FIRMWARE_VERSION_TYPE_DEV (0).
     flight_sw_version = (4 << 24) | (7 << 16)
     estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+    estimator_flags = EstimatorFlags(
+        attitude=MAV.EKF_ATTITUDE | MAV.EKF_VELOCITY_VERT | MAV.EKF_POS_VERT_ABS,
+        horiz_abs=MAV.EKF_VELOCITY_HORIZ
+        | MAV.EKF_POS_HORIZ_REL
+        | MAV.EKF_POS_HORIZ_ABS
+        | MAV.EKF_PRED_POS_HORIZ_REL
+        | MAV.EKF_PRED_POS_HORIZ_ABS,
+        const_pos_mode=MAV.EKF_CONST_POS_MODE,
+        gps_glitch=MAV.EKF_GPS_GLITCHING,
+    )
     arm_refused_result = MAV.MAV_RESULT_FAILED
     # AP_Arming_Copter::arm_checks (run by AP_Arming::arm after the pre-arm checks) ends with the
     # hardware safety switch: check_failed(true, "Safety Switch"), prefixed "Arm: " while arming.
@@ -143,10 +156,26 @@ class ArduPilotFlavour(Flavour):
     disarm_refused_result = MAV.MAV_RESULT_FAILED
     takeoff_refused_result = MAV.MAV_RESULT_FAILED
     mode_refused_result = MAV.MAV_RESULT_FAILED
-
-    @classmethod
-    def param_specs(cls) -> tuple[ParamSpec, ...]:
-        return _PARAMS
+    status_texts = MappingProxyType(
+        {
+            Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, "PreArm: {detail}"),
+            Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"),
+            Event.ARMED: (MAV.MAV_SEVERITY_INFO, "Arming motors"),
+            Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarming motors"),
+            Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, "Arm: {detail}"),
+            Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_WARNING, "Takeoff failed: {detail}"),
+            Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
+            Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landed"),
+            Event.MODE_REFUSED: (MAV.MAV_SEVERITY_WARNING, "Mode change failed: {detail}"),
+            Event.SETPOINTS_LOST: (MAV.MAV_SEVERITY_INFO, "Guided: velocity timeout, stopping"),
+            Event.GCS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "GCS Failsafe"),
+            Event.GCS_REGAINED: (MAV.MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared"),
+            Event.BATTERY_LOW: (MAV.MAV_SEVERITY_CRITICAL, "Battery 1 is low {detail}"),
+            Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode"),
+            Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_CRITICAL, "GPS Glitch or Compass error"),
+            Event.GPS_RESTORED: (MAV.MAV_SEVERITY_CRITICAL, "Glitch cleared"),
+        }
+    )
 
     def tuning(self, params: ParamStore) -> Tuning:
         cm = 0.01
@@ -178,19 +207,9 @@ class ArduPilotFlavour(Flavour):
             disarm_after_land_s=0.0,
         )
 
-    def gcs_failsafe_param(self, action: FailsafeAction) -> tuple[str, float]:
-        value = {
-            FailsafeAction.NONE: 0,
-            FailsafeAction.RTL: 1,
-            FailsafeAction.LAND: 5,
-            FailsafeAction.HOLD: 7,
-        }
-        return "FS_GCS_ENABLE", value[action]
-
-    def decode_mode_command(self, param1: float, param2: float, _param3: float) -> ModeSpec | None:
-        if not (math.isfinite(param1) and math.isfinite(param2)) or param2 != int(param2):
-            return None
-        return self.decode_set_mode(int(param1), int(param2))
+    def command_custom_mode(self, param2: int, _param3: float) -> int | None:
+        # param2 is the custom mode itself.
+        return param2
 
     def takeoff_target_m(
         self, param7: float, _tuning: Tuning, _home_amsl_m: float, _height_m: float
@@ -199,24 +218,9 @@ class ArduPilotFlavour(Flavour):
         return param7 if math.isfinite(param7) and param7 > 0.0 else None
 
     def estimator_report(self, state: EstimatorState, _time_usec: int) -> MAV.MAVLink_message:
-        flags = 0
-        if state.attitude:
-            flags |= MAV.EKF_ATTITUDE | MAV.EKF_VELOCITY_VERT | MAV.EKF_POS_VERT_ABS
-        if state.horiz_abs:
-            flags |= (
-                MAV.EKF_VELOCITY_HORIZ
-                | MAV.EKF_POS_HORIZ_REL
-                | MAV.EKF_POS_HORIZ_ABS
-                | MAV.EKF_PRED_POS_HORIZ_REL
-                | MAV.EKF_PRED_POS_HORIZ_ABS
-            )
-        if state.const_pos_mode:
-            flags |= MAV.EKF_CONST_POS_MODE
-        if state.gps_glitch:
-            flags |= MAV.EKF_GPS_GLITCHING
         # Variances are test ratios in ArduPilot: below 0.5 is good, above 1 is a failure.
         return MAV.MAVLink_ekf_status_report_message(
-            flags=flags,
+            flags=self.estimator_flag_bits(state),
             velocity_variance=0.05,
             pos_horiz_variance=state.pos_variance,
             pos_vert_variance=0.05,
@@ -224,24 +228,3 @@ class ArduPilotFlavour(Flavour):
             terrain_alt_variance=0.0,
             airspeed_variance=0.0,
         )
-
-    def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
-        texts = {
-            Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, f"PreArm: {detail}"),
-            Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS"),
-            Event.ARMED: (MAV.MAV_SEVERITY_INFO, "Arming motors"),
-            Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarming motors"),
-            Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Arm: {detail}"),
-            Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_WARNING, f"Takeoff failed: {detail}"),
-            Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
-            Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landed"),
-            Event.MODE_REFUSED: (MAV.MAV_SEVERITY_WARNING, f"Mode change failed: {detail}"),
-            Event.SETPOINTS_LOST: (MAV.MAV_SEVERITY_INFO, "Guided: velocity timeout, stopping"),
-            Event.GCS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "GCS Failsafe"),
-            Event.GCS_REGAINED: (MAV.MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared"),
-            Event.BATTERY_LOW: (MAV.MAV_SEVERITY_CRITICAL, f"Battery 1 is low {detail}"),
-            Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode"),
-            Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_CRITICAL, "GPS Glitch or Compass error"),
-            Event.GPS_RESTORED: (MAV.MAV_SEVERITY_CRITICAL, "Glitch cleared"),
-        }
-        return texts.get(event)

@@ -8,6 +8,7 @@ setpoint rules, failsafe actions, estimator reports and status texts.
 from __future__ import annotations
 
 import enum
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -119,6 +120,16 @@ class Tuning:
 
 
 @dataclass(frozen=True)
+class EstimatorFlags:
+    """One flavour's estimator flag bits for each generic condition."""
+
+    attitude: int
+    horiz_abs: int
+    const_pos_mode: int
+    gps_glitch: int
+
+
+@dataclass(frozen=True)
 class EstimatorState:
     """Generic estimator condition, reported by each flavour in its own message."""
 
@@ -127,6 +138,18 @@ class EstimatorState:
     const_pos_mode: bool
     gps_glitch: bool
     pos_variance: float
+
+
+#: Capabilities both autopilots report; each adds its PARAM_VALUE encoding.
+COMMON_CAPABILITIES = (
+    MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+)
 
 
 class Flavour(ABC):
@@ -157,9 +180,14 @@ class Flavour(ABC):
     param_bytewise: bool
     #: Parameter holding the system id (read-only in the emulator: it takes effect at reboot).
     sysid_param: str
+    parameters: tuple[ParamSpec, ...]
+    #: The parameter selecting the GCS-loss failsafe, and its value for each action.
+    gcs_failsafe_param_name: str
+    gcs_failsafe_values: Mapping[FailsafeAction, int]
     capabilities: int
     flight_sw_version: int
     estimator_msg_id: int
+    estimator_flags: EstimatorFlags
     arm_refused_result: int
     #: What a failing arm-time check (run on an arm request, after the pre-arm checks, which
     #: keep passing) reports by default: the reason of :meth:`Swarm.refuse_arm`.
@@ -169,6 +197,8 @@ class Flavour(ABC):
     disarm_refused_result: int
     takeoff_refused_result: int
     mode_refused_result: int
+    #: STATUSTEXT severity and text template (``{detail}`` filled in) per event; absent: silent.
+    status_texts: Mapping[Event, tuple[int, str]]
 
     def __init__(self) -> None:
         self._by_name = {m.name: m for m in self.modes}
@@ -179,19 +209,26 @@ class Flavour(ABC):
         return frozenset(spec.name for spec in cls.param_specs())
 
     @classmethod
-    @abstractmethod
-    def param_specs(cls) -> tuple[ParamSpec, ...]: ...
+    def param_specs(cls) -> tuple[ParamSpec, ...]:
+        return cls.parameters
 
     @abstractmethod
     def tuning(self, params: ParamStore) -> Tuning: ...
 
-    @abstractmethod
     def gcs_failsafe_param(self, action: FailsafeAction) -> tuple[str, float]:
         """The parameter assignment that selects ``action`` on GCS loss."""
+        return self.gcs_failsafe_param_name, self.gcs_failsafe_values[action]
 
-    @abstractmethod
     def decode_mode_command(self, param1: float, param2: float, param3: float) -> ModeSpec | None:
         """The mode a MAV_CMD_DO_SET_MODE asks for (None if unknown or malformed)."""
+        if not (math.isfinite(param1) and math.isfinite(param2)) or param2 != int(param2):
+            return None
+        custom = self.command_custom_mode(int(param2), param3)
+        return None if custom is None else self.decode_set_mode(int(param1), custom)
+
+    @abstractmethod
+    def command_custom_mode(self, param2: int, param3: float) -> int | None:
+        """The custom mode a DO_SET_MODE's integral param2 and its param3 encode (None: invalid)."""
 
     @abstractmethod
     def takeoff_target_m(
@@ -205,9 +242,27 @@ class Flavour(ABC):
     @abstractmethod
     def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message: ...
 
-    @abstractmethod
+    def estimator_flag_bits(self, state: EstimatorState) -> int:
+        """The flags field of this flavour's estimator report for ``state``."""
+        bits = self.estimator_flags
+        flags = 0
+        if state.attitude:
+            flags |= bits.attitude
+        if state.horiz_abs:
+            flags |= bits.horiz_abs
+        if state.const_pos_mode:
+            flags |= bits.const_pos_mode
+        if state.gps_glitch:
+            flags |= bits.gps_glitch
+        return flags
+
     def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
         """Severity and text of the STATUSTEXT for ``event`` (None: this autopilot is silent)."""
+        entry = self.status_texts.get(event)
+        if entry is None:
+            return None
+        severity, template = entry
+        return severity, template.format(detail=detail)
 
     def mode(self, name: str) -> ModeSpec:
         return self._by_name[name]

@@ -7,7 +7,9 @@ from types import MappingProxyType
 
 from sim_vehicle.dynamics import Limits
 from sim_vehicle.flavours.base import (
+    COMMON_CAPABILITIES,
     MAV,
+    EstimatorFlags,
     EstimatorState,
     Event,
     FailsafeAction,
@@ -150,19 +152,30 @@ class PX4Flavour(Flavour):
     waits_for_client = False
     param_bytewise = True
     sysid_param = "MAV_SYS_ID"
-    capabilities = (
-        MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-        | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-        | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    parameters = _PARAMS
+    gcs_failsafe_param_name = "NAV_DLL_ACT"
+    gcs_failsafe_values = MappingProxyType(
+        {
+            FailsafeAction.NONE: 0,
+            FailsafeAction.HOLD: 1,
+            FailsafeAction.RTL: 2,
+            FailsafeAction.LAND: 3,
+        }
     )
+    capabilities = COMMON_CAPABILITIES | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255).
     flight_sw_version = (1 << 24) | (15 << 16) | 255
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    estimator_flags = EstimatorFlags(
+        attitude=MAV.ESTIMATOR_ATTITUDE | MAV.ESTIMATOR_VELOCITY_VERT | MAV.ESTIMATOR_POS_VERT_ABS,
+        horiz_abs=MAV.ESTIMATOR_VELOCITY_HORIZ
+        | MAV.ESTIMATOR_POS_HORIZ_REL
+        | MAV.ESTIMATOR_POS_HORIZ_ABS
+        | MAV.ESTIMATOR_PRED_POS_HORIZ_REL
+        | MAV.ESTIMATOR_PRED_POS_HORIZ_ABS,
+        const_pos_mode=MAV.ESTIMATOR_CONST_POS_MODE,
+        gps_glitch=MAV.ESTIMATOR_GPS_GLITCH,
+    )
     # Commander answers TRANSITION_DENIED of an arm request with TEMPORARILY_REJECTED.
     arm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
     # Commander::arm refuses "Arming denied: calibrating" before any check that force skips; the
@@ -172,10 +185,34 @@ class PX4Flavour(Flavour):
     disarm_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
     takeoff_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
     mode_refused_result = MAV.MAV_RESULT_TEMPORARILY_REJECTED
-
-    @classmethod
-    def param_specs(cls) -> tuple[ParamSpec, ...]:
-        return _PARAMS
+    status_texts = MappingProxyType(
+        {
+            Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, "Preflight Fail: {detail}"),
+            Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF: GPS checks passed"),
+            Event.ARMED: (MAV.MAV_SEVERITY_INFO, "Armed by external command"),
+            Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarmed"),
+            Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, "Arming denied: {detail}"),
+            Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, "Takeoff denied: {detail}"),
+            Event.TAKEOFF_DEFAULT_ALT: (
+                MAV.MAV_SEVERITY_INFO,
+                "Using default takeoff altitude: {detail} m",
+            ),
+            Event.TAKEOFF_ALREADY_HIGHER: (
+                MAV.MAV_SEVERITY_CRITICAL,
+                "Already higher than takeoff altitude",
+            ),
+            Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
+            Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landing detected"),
+            Event.MODE_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, "Switching mode denied: {detail}"),
+            Event.SETPOINTS_LOST: (MAV.MAV_SEVERITY_WARNING, "Failsafe activated: offboard lost"),
+            Event.GCS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Connection to ground station lost"),
+            Event.GCS_REGAINED: (MAV.MAV_SEVERITY_INFO, "Data link regained"),
+            Event.BATTERY_LOW: (MAV.MAV_SEVERITY_WARNING, "Low battery level! {detail}"),
+            Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Failsafe activated: no global position"),
+            Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_WARNING, "GNSS data fusion stopped"),
+            Event.GPS_RESTORED: (MAV.MAV_SEVERITY_INFO, "GNSS data fusion restored"),
+        }
+    )
 
     def tuning(self, params: ParamStore) -> Tuning:
         limits = Limits(
@@ -208,23 +245,12 @@ class PX4Flavour(Flavour):
             disarm_after_land_s=max(0.0, params["COM_DISARM_LAND"]),
         )
 
-    def gcs_failsafe_param(self, action: FailsafeAction) -> tuple[str, float]:
-        value = {
-            FailsafeAction.NONE: 0,
-            FailsafeAction.HOLD: 1,
-            FailsafeAction.RTL: 2,
-            FailsafeAction.LAND: 3,
-        }
-        return "NAV_DLL_ACT", value[action]
-
-    def decode_mode_command(self, param1: float, param2: float, param3: float) -> ModeSpec | None:
+    def command_custom_mode(self, param2: int, param3: float) -> int | None:
         # MAVSDK and QGC send param2 = main mode, param3 = sub mode (0 or NaN when unused).
-        if not (math.isfinite(param1) and math.isfinite(param2)):
-            return None
         sub = param3 if math.isfinite(param3) else 0.0
-        if param2 != int(param2) or sub != int(sub) or not 0 <= param2 < 256 or not 0 <= sub < 256:
+        if sub != int(sub) or not 0 <= param2 < 256 or not 0 <= sub < 256:
             return None
-        return self.decode_set_mode(int(param1), custom_mode(int(param2), int(sub)))
+        return custom_mode(param2, int(sub))
 
     def takeoff_target_m(
         self, param7: float, tuning: Tuning, home_amsl_m: float, height_m: float
@@ -237,27 +263,10 @@ class PX4Flavour(Flavour):
         return param7 - home_amsl_m if math.isfinite(param7) else None
 
     def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message:
-        flags = 0
-        if state.attitude:
-            flags |= (
-                MAV.ESTIMATOR_ATTITUDE | MAV.ESTIMATOR_VELOCITY_VERT | MAV.ESTIMATOR_POS_VERT_ABS
-            )
-        if state.horiz_abs:
-            flags |= (
-                MAV.ESTIMATOR_VELOCITY_HORIZ
-                | MAV.ESTIMATOR_POS_HORIZ_REL
-                | MAV.ESTIMATOR_POS_HORIZ_ABS
-                | MAV.ESTIMATOR_PRED_POS_HORIZ_REL
-                | MAV.ESTIMATOR_PRED_POS_HORIZ_ABS
-            )
-        if state.const_pos_mode:
-            flags |= MAV.ESTIMATOR_CONST_POS_MODE
-        if state.gps_glitch:
-            flags |= MAV.ESTIMATOR_GPS_GLITCH
         accuracy_m = 0.5 if state.horiz_abs and not state.gps_glitch else 5.0
         return MAV.MAVLink_estimator_status_message(
             time_usec=time_usec,
-            flags=flags,
+            flags=self.estimator_flag_bits(state),
             vel_ratio=0.05,
             pos_horiz_ratio=state.pos_variance,
             pos_vert_ratio=0.05,
@@ -267,32 +276,3 @@ class PX4Flavour(Flavour):
             pos_horiz_accuracy=accuracy_m,
             pos_vert_accuracy=0.5,
         )
-
-    def status_text(self, event: Event, detail: str = "") -> tuple[int, str] | None:
-        texts = {
-            Event.PREARM_FAILING: (MAV.MAV_SEVERITY_CRITICAL, f"Preflight Fail: {detail}"),
-            Event.EKF_USING_GPS: (MAV.MAV_SEVERITY_INFO, "EKF: GPS checks passed"),
-            Event.ARMED: (MAV.MAV_SEVERITY_INFO, "Armed by external command"),
-            Event.DISARMED: (MAV.MAV_SEVERITY_INFO, "Disarmed"),
-            Event.ARM_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Arming denied: {detail}"),
-            Event.TAKEOFF_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Takeoff denied: {detail}"),
-            Event.TAKEOFF_DEFAULT_ALT: (
-                MAV.MAV_SEVERITY_INFO,
-                f"Using default takeoff altitude: {detail} m",
-            ),
-            Event.TAKEOFF_ALREADY_HIGHER: (
-                MAV.MAV_SEVERITY_CRITICAL,
-                "Already higher than takeoff altitude",
-            ),
-            Event.TAKEOFF_DONE: (MAV.MAV_SEVERITY_INFO, "Takeoff complete"),
-            Event.LANDED: (MAV.MAV_SEVERITY_INFO, "Landing detected"),
-            Event.MODE_REFUSED: (MAV.MAV_SEVERITY_CRITICAL, f"Switching mode denied: {detail}"),
-            Event.SETPOINTS_LOST: (MAV.MAV_SEVERITY_WARNING, "Failsafe activated: offboard lost"),
-            Event.GCS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Connection to ground station lost"),
-            Event.GCS_REGAINED: (MAV.MAV_SEVERITY_INFO, "Data link regained"),
-            Event.BATTERY_LOW: (MAV.MAV_SEVERITY_WARNING, f"Low battery level! {detail}"),
-            Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "Failsafe activated: no global position"),
-            Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_WARNING, "GNSS data fusion stopped"),
-            Event.GPS_RESTORED: (MAV.MAV_SEVERITY_INFO, "GNSS data fusion restored"),
-        }
-        return texts.get(event)
