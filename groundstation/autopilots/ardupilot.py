@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from pymavlink import mavutil
 
 from ..fleet import VehicleState
-from .base import MAV, Autopilot, CommandSpec, LaunchStep, estimator_has_position, prearm_ok
+from .base import MAV, Autopilot, CommandSpec, LaunchStep
 
 GUIDED, RTL, LAND, SMART_RTL = 4, 6, 9, 21
 #: Takeoff is complete within this fraction (or 0.2 m) of the target altitude.
@@ -26,6 +26,10 @@ class ArduPilot(Autopilot):
     # setpoints once the takeoff has completed.
     launch_steps = (LaunchStep.SET_OFFBOARD, LaunchStep.ARM, LaunchStep.TAKEOFF)
     setpoint_timeout_param = "GUID_TIMEOUT"  # default 3 s
+    # Real SITL sets PREARM at ~23 s but uses GPS only at ~41 s; a takeoff in between is refused
+    # and the copter disarms itself: health waits for both (mavlink-notes.md).
+    estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+    estimator_problem = "EKF has no absolute horizontal position (EKF_STATUS_REPORT)"
 
     def mode_name(self, custom_mode: int) -> str:
         return _MODE_NAMES.get(custom_mode, f"MODE_{custom_mode}")
@@ -53,26 +57,6 @@ class ArduPilot(Autopilot):
         # Copter ignores velocity setpoints until its takeoff is complete, which it is once the
         # altitude target is reached.
         return state.armed and state.rel_alt_m >= alt_m - max(0.2, TAKEOFF_TOLERANCE * alt_m)
-
-    def health_problem(self, state: VehicleState) -> str | None:
-        # Real SITL sets PREARM at ~23 s but uses GPS only at ~41 s; a takeoff in between is
-        # refused and the copter disarms itself: wait for both (mavlink-notes.md).
-        if not prearm_ok(state):
-            return "pre-arm checks failing (SYS_STATUS PREARM bit)"
-        if not estimator_has_position(state.estimator_flags):
-            return "EKF has no absolute horizontal position (EKF_STATUS_REPORT)"
-        if not state.has_position:
-            return "no GLOBAL_POSITION_INT yet"
-        return None
-
-    def stream_rates(self, position_hz: float) -> Mapping[int, float]:
-        return {
-            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: position_hz,
-            MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-            MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 2.0,
-            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-        }
 
     def stream_groups(self) -> Mapping[int, int]:
         # ArduPilot's stream groups (GCS_MAVLink ap_message lists).

@@ -39,6 +39,9 @@ class Autopilot(ABC):
     launch_steps: ClassVar[tuple[LaunchStep, ...]]
     #: The parameter bounding how long the vehicle follows a velocity setpoint with no newer one.
     setpoint_timeout_param: ClassVar[str]
+    #: EKF_STATUS_REPORT or ESTIMATOR_STATUS, and what health says while it lacks a position.
+    estimator_msg_id: ClassVar[int]
+    estimator_problem: ClassVar[str]
     registry: ClassVar[dict[int, type[Autopilot]]] = {}
 
     def __init_subclass__(cls, **kwargs) -> None:
@@ -74,13 +77,25 @@ class Autopilot(ABC):
     def takeoff_complete(self, state: VehicleState, alt_m: float) -> bool:
         """The takeoff toward ``alt_m`` has finished and the vehicle holds in the air."""
 
-    @abstractmethod
     def health_problem(self, state: VehicleState) -> str | None:
         """None if the vehicle may be armed and flown; else what is still missing."""
+        if not prearm_ok(state):
+            return "pre-arm checks failing (SYS_STATUS PREARM bit)"
+        if not estimator_has_position(state.estimator_flags):
+            return self.estimator_problem
+        if not state.has_position:
+            return "no GLOBAL_POSITION_INT yet"
+        return None
 
-    @abstractmethod
     def stream_rates(self, position_hz: float) -> Mapping[int, float]:
         """Messages the ground station needs (message id -> rate, Hz)."""
+        return {
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: position_hz,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+            self.estimator_msg_id: 2.0,
+            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+        }
 
     @abstractmethod
     def stream_groups(self) -> Mapping[int, int]:

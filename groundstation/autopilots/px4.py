@@ -6,7 +6,7 @@ import math
 from collections.abc import Mapping
 
 from ..fleet import VehicleState
-from .base import MAV, Autopilot, CommandSpec, LaunchStep, estimator_has_position, prearm_ok
+from .base import MAV, Autopilot, CommandSpec, LaunchStep
 
 # custom_mode = main_mode << 16 | sub_mode << 24 (px4_custom_mode.h)
 MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
@@ -28,6 +28,8 @@ class PX4(Autopilot):
     launch_steps = (LaunchStep.ARM, LaunchStep.TAKEOFF, LaunchStep.PRESTREAM,
                     LaunchStep.SET_OFFBOARD)  # fmt: skip
     setpoint_timeout_param = "COM_OF_LOSS_T"  # default 1 s, then it leaves OFFBOARD
+    estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    estimator_problem = "estimator has no absolute horizontal position (ESTIMATOR_STATUS)"
 
     def mode_name(self, custom_mode: int) -> str:
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
@@ -65,24 +67,6 @@ class PX4(Autopilot):
         in_takeoff = (mode >> 16) & 0xFF == AUTO and (mode >> 24) & 0xFF == AUTO_TAKEOFF
         flying = state.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
         return state.armed and flying and not in_takeoff and state.rel_alt_m > 0.5
-
-    def health_problem(self, state: VehicleState) -> str | None:
-        if not prearm_ok(state):
-            return "pre-arm checks failing (SYS_STATUS PREARM bit)"
-        if not estimator_has_position(state.estimator_flags):
-            return "estimator has no absolute horizontal position (ESTIMATOR_STATUS)"
-        if not state.has_position:
-            return "no GLOBAL_POSITION_INT yet"
-        return None
-
-    def stream_rates(self, position_hz: float) -> Mapping[int, float]:
-        return {
-            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: position_hz,
-            MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-            MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 2.0,
-            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
-            MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-        }
 
     def stream_groups(self) -> Mapping[int, int]:
         return {}  # PX4 has no REQUEST_DATA_STREAM
