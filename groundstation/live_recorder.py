@@ -16,14 +16,14 @@
 
 from __future__ import annotations
 
-import csv
 import shutil
 import struct
 import time
 from pathlib import Path
-from types import TracebackType
 
 import numpy as np
+
+from .run_folder import RunFolder
 
 STATES_COLUMNS = ("t", "sysid", "robot", "phase", "mode", "armed", "health", "x", "y", "z",
                   "rel_alt_m", "link_age_s", "battery_pct")  # fmt: skip
@@ -37,29 +37,20 @@ def _f(value: float) -> str:
     return f"{value:.9g}"
 
 
-class LiveRecorder:
+class LiveRecorder(RunFolder):
     """The writers of one run folder; use as a context manager."""
 
     def __init__(self, out_dir: str | Path, scenario_path: Path | None = None) -> None:
-        self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        super().__init__(out_dir)
         if scenario_path is not None:
             shutil.copyfile(scenario_path, self.out_dir / "scenario.toml")
         self._epoch0 = time.time()
-        self._tlog = (self.out_dir / "telemetry.tlog").open("wb")
-        self._events = (self.out_dir / "events.log").open("w", buffering=1)
-        self._files = [self._tlog, self._events]
+        self._tlog = self._open("telemetry.tlog", "wb")
+        self._events = self._open("events.log", buffering=1)
         self.states = self._csv("states.csv", STATES_COLUMNS)
         self.setpoints = self._csv("setpoints.csv", SETPOINT_COLUMNS)
         self.metrics = self._csv("metrics.csv", METRICS_COLUMNS)
         self.now = 0.0  # mission time of the frames being logged (set by the service)
-
-    def _csv(self, name: str, columns: tuple[str, ...]):
-        f = (self.out_dir / name).open("w", newline="")
-        self._files.append(f)
-        writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(columns)
-        return writer
 
     def frame(self, _outgoing: bool, data: bytes) -> None:
         self._tlog.write(_STAMP.pack(int((self._epoch0 + self.now) * 1e6)) + data)
@@ -100,18 +91,3 @@ class LiveRecorder:
         self.metrics.writerow(
             (_f(t), _f(H), _f(min_barrier), active, _f(latency_ms), _f(compute_ms), mode, phase)
         )
-
-    def close(self) -> None:
-        for f in self._files:
-            f.close()
-
-    def __enter__(self) -> LiveRecorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()

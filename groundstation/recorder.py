@@ -8,13 +8,12 @@ written with 12 significant digits.
 
 from __future__ import annotations
 
-import csv
 from collections.abc import Mapping
 from pathlib import Path
-from types import TracebackType
-from typing import IO, Any
 
 import numpy as np
+
+from .run_folder import RunFolder
 
 TRAJECTORY_CSV = "trajectory.csv"
 METRICS_CSV = "metrics.csv"
@@ -26,7 +25,7 @@ def _fmt(value: float) -> str:
     return f"{value:.12g}"
 
 
-class RunRecorder:
+class RunRecorder(RunFolder):
     """Appends one instant at a time to DIR/trajectory.csv and DIR/metrics.csv.
 
     The extra metric columns are fixed by the first `record` call; later calls must give the same
@@ -34,18 +33,12 @@ class RunRecorder:
     """
 
     def __init__(self, out_dir: str | Path) -> None:
-        self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        self._files: list[IO[str]] = []
+        super().__init__(out_dir)
         self._robot_names: tuple[str, ...] | None = None
         self._metric_names: tuple[str, ...] = ()
-        self._trajectory = self._open(TRAJECTORY_CSV)
-        self._metrics = self._open(METRICS_CSV)
-
-    def _open(self, name: str) -> Any:  # a csv writer (its type is private to the csv module)
-        f = (self.out_dir / name).open("w", newline="")
-        self._files.append(f)
-        return csv.writer(f, lineterminator="\n")
+        # The headers wait for the first record, which fixes the extra metric columns.
+        self._trajectory = self._csv(TRAJECTORY_CSV)
+        self._metrics = self._csv(METRICS_CSV)
 
     def record(
         self,
@@ -76,18 +69,3 @@ class RunRecorder:
         for i, (p, u, e) in enumerate(zip(positions, velocity, extra, strict=True)):
             self._trajectory.writerow((ts, i, *map(_fmt, p), *map(_fmt, u), *map(_fmt, e)))
         self._metrics.writerow((ts, _fmt(H), *(_fmt(metrics[n]) for n in self._metric_names)))
-
-    def close(self) -> None:
-        for f in self._files:
-            f.close()
-
-    def __enter__(self) -> RunRecorder:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
