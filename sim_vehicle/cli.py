@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid-base", type=int, default=d.sysid_base, help="system id of vehicle 0")
     p.add_argument(
         "--origin",
-        default=",".join(f"{c:g}" for c in d.origin),
+        default=",".join(repr(c) for c in d.origin),  # exact: :g would move the homes ~20 m
         help="LAT,LON,ALT the homes are laid out around (default %(default)s)",
     )
     p.add_argument("--spacing", type=float, default=d.spacing_m, help="metres between homes")

@@ -220,6 +220,15 @@ def test_a_cell_subscription_hears_only_its_cells():
         b.close()
 
 
+def test_agents_without_a_vehicle_yet_are_told_apart_by_robot():
+    """Agents that have not found their vehicle answer with sysid null: one each, not one."""
+    idle = [{"sysid": None, "robot": k, "answer": "ok: idle: no vehicle yet"} for k in range(5)]
+    assert answered(idle, 5)
+    assert not answered(idle[:4], 5)
+    assert answered([{"service": True, "answer": "ok"}], 5)
+    assert not answered([{"error": "timeout"}] * 5, 1)
+
+
 def test_commands_collect_every_answer():
     """Two queryables answer one query on the same key; both answers come back."""
     port = free_tcp_port()

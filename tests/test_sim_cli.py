@@ -10,6 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from sim_vehicle import SwarmConfig
 from sim_vehicle.cli import build_parser, config_from_args, main
 from sim_vehicle.faults import FaultKind
 from sim_vehicle.probe import Probe
@@ -128,3 +129,10 @@ def test_the_command_serves_vehicles_until_terminated() -> None:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_the_default_origin_is_the_configs_to_the_last_digit() -> None:
+    # The CLI's default is a string parsed like a user's --origin; rounding it would move every
+    # home away from the origin a mission (scenarios/paper-live.toml) is laid out around.
+    config = config_from_args(build_parser().parse_args([]))
+    assert config.origin == SwarmConfig().origin

@@ -2,8 +2,9 @@
 
 COMMAND is start, pause, resume, land, rtl or status; --sysid N addresses one vehicle (`land`
 then lands it alone and the others re-cover its area). Every agent, or the central service,
-answers for itself, one JSON line each. Exit status 0 if at least one answer came back within
---timeout, 1 otherwise.
+answers for itself, one JSON line each. Exit status 0 if the central service answered, or
+--expect agents did (default: the mission's vehicle count, 1 with --sysid), within --timeout;
+1 otherwise.
 """
 
 from __future__ import annotations

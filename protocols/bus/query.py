@@ -43,11 +43,20 @@ def ask(
     return out
 
 
+def source(answer: dict) -> tuple:
+    """Who answered: the central service, or an agent by (sysid, robot); an agent that has not
+    found its vehicle yet answers with sysid null, so its robot index tells it apart."""
+    if answer.get("service"):
+        return ("service",)
+    if "answer" not in answer:
+        return ("error",)
+    return (answer.get("sysid"), answer.get("robot"))
+
+
 def answered(answers: list[dict], expect: int) -> bool:
     """The central service answered, or ``expect`` distinct agents did."""
-    if any(a.get("service") for a in answers):
-        return True
-    return len({a.get("sysid") for a in answers if "answer" in a}) >= expect
+    sources = {source(a) for a in answers if "answer" in a}
+    return ("service",) in sources or len(sources) >= expect
 
 
 def collect(
@@ -59,13 +68,13 @@ def collect(
     expect: int = 1,
 ) -> list[dict]:
     """Repeat the query (it is idempotent) until ``answered`` or the timeout; one answer per
-    sysid, the latest."""
+    source (`source`), the latest."""
     deadline = time.monotonic() + timeout_s
     by_source: dict[object, dict] = {}
     while True:
         left = deadline - time.monotonic()
         for a in ask(session, mission, verb, body, max(0.05, min(0.5, left))):
-            by_source[("service",) if a.get("service") else a.get("sysid", "error")] = a
+            by_source[source(a)] = a
         answers = list(by_source.values())
         if answered(answers, expect) or time.monotonic() >= deadline:
             return answers
