@@ -14,11 +14,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
-from protocols.mavlink.link import Link
+from protocols.mavlink.link import GCS_SYSID, Link
 from protocols.mavlink.router import Router
 from protocols.mavlink.stats import LinkReport, LinkStats
 
 from .fleet import Fleet, VehicleState
+from .frames import MissionFrame
+from .mission_config import MissionConfig
 
 MAV = mavlink2
 POSITION = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
@@ -52,6 +54,25 @@ class Network:
         self.link_of_source: dict[Hashable, Link] = {}
         self.on_new_vehicle = on_new_vehicle
         self.on_position = on_position
+
+    @classmethod
+    def for_mission(
+        cls,
+        frame: MissionFrame,
+        mission: MissionConfig,
+        *,
+        on_new_vehicle: Callable[[VehicleState, Link], None],
+        on_position: Callable[[VehicleState], None],
+    ) -> Network:
+        """A new fleet in ``frame`` and a command sender as the GCS, routed for ``mission``."""
+        return cls(
+            Fleet(frame),
+            CommandSender(own_sysid=GCS_SYSID),
+            # An id moves to another source only after silence as long as it takes to be lost.
+            rebind_after_s=max(5.0, mission.lost_after_s),
+            on_new_vehicle=on_new_vehicle,
+            on_position=on_position,
+        )
 
     def on_messages(
         self, link: Link, source: Hashable, messages: list[MAVLinkMessage], now: float

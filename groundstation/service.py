@@ -31,11 +31,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage
-from protocols.mavlink.commands import CommandSender
-from protocols.mavlink.link import GCS_SYSID, Endpoint, Link, gcs_heartbeat, open_link
+from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
 
 from .config import Scenario
-from .fleet import Fleet, VehicleState
+from .fleet import VehicleState
 from .frames import MissionFrame
 from .live_recorder import LiveRecorder
 from .loop import ControlLoop, Health, Mode, TickResult
@@ -75,6 +74,23 @@ class MissionClock:
     def wall_of(self, mission_s: float) -> float:
         """The event-loop time at which mission time ``mission_s`` is reached."""
         return self._t0 + mission_s / self.speedup
+
+    def delay_to(self, mission_s: float) -> float:
+        """Event-loop seconds from now until mission time ``mission_s`` (0 once it has passed)."""
+        return max(0.0, self.wall_of(mission_s) - self._loop.time())
+
+    async def sleep_until(self, mission_s: float) -> None:
+        await asyncio.sleep(self.delay_to(mission_s))
+
+    async def wait(self, event: asyncio.Event, until: float) -> bool:
+        """Wait for ``event`` until mission time ``until``; True if it is set."""
+        if event.is_set():
+            return True
+        try:
+            await asyncio.wait_for(event.wait(), self.delay_to(until))
+        except TimeoutError:
+            return False
+        return True
 
 
 @dataclass
@@ -123,15 +139,10 @@ class MissionService:
         self.safety = safety
         self.stats = ServiceStats()
         self.events: list[tuple[float, str]] = []
-        self.fleet = Fleet(self.frame)
-        self.sender = CommandSender(own_sysid=GCS_SYSID)
-        self.network = Network(
-            self.fleet,
-            self.sender,
-            rebind_after_s=max(5.0, mission.lost_after_s),
-            on_new_vehicle=self._new_vehicle,
-            on_position=self._position_in,
+        self.network = Network.for_mission(
+            self.frame, mission, on_new_vehicle=self._new_vehicle, on_position=self._position_in
         )
+        self.fleet, self.sender = self.network.fleet, self.network.sender
         self.router = self.network.router
         self.link_stats = self.network.link_stats
         self.links: list[Link] = []
@@ -238,11 +249,7 @@ class MissionService:
             for link in self.links:
                 link.broadcast(beat)
             k += 1
-            await self._sleep_until(k * 1.0)
-
-    async def _sleep_until(self, mission_s: float) -> None:
-        delay = self.clock.wall_of(mission_s) - asyncio.get_running_loop().time()
-        await asyncio.sleep(max(0.0, delay))
+            await self.clock.sleep_until(k * 1.0)
 
     # -- the control tick -----------------------------------------------------------------------
     async def _control(self) -> None:
@@ -250,12 +257,12 @@ class MissionService:
         last = scheduled = self.clock.now()
         while not self.supervisor.ended:
             scheduled += period
-            await self._sleep_until(last + 0.5 * period)
-            locked = await self._wait(self._round, scheduled)
+            await self.clock.sleep_until(last + 0.5 * period)
+            locked = await self.clock.wait(self._round, scheduled)
             if not locked:
                 self.stats.deadline_ticks += 1
                 self._position.clear()
-                await self._wait(self._position, scheduled + 0.25 * period)
+                await self.clock.wait(self._position, scheduled + 0.25 * period)
             now = self.clock.now()
             if now > scheduled + period:  # fell behind by more than a tick: skip, do not burst
                 self.stats.overruns += 1
@@ -264,17 +271,6 @@ class MissionService:
                 scheduled = now
             last = now
             self._tick(now)
-
-    async def _wait(self, event: asyncio.Event, until: float) -> bool:
-        """Wait for ``event`` until mission time ``until``; True if it is set."""
-        if event.is_set():
-            return True
-        delay = self.clock.wall_of(until) - asyncio.get_running_loop().time()
-        try:
-            await asyncio.wait_for(event.wait(), max(0.0, delay))
-        except TimeoutError:
-            return False
-        return True
 
     def _tick(self, now: float) -> None:
         t0 = time.perf_counter()

@@ -39,19 +39,17 @@ from protocols.bus import keys
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Phase, VehicleState
 from protocols.bus.session import open_session
-from protocols.mavlink.commands import CommandSender
-from protocols.mavlink.link import GCS_SYSID, Endpoint, Link, gcs_heartbeat, open_link
+from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
 from sim_vehicle.faults import Direction, LinkFaults, LinkShaper
 
 from ..config import Scenario
-from ..fleet import Fleet
 from ..fleet import VehicleState as FleetVehicle
 from ..frames import MissionFrame
 from ..mission import Phase as LifePhase
 from ..mission_config import MissionConfig
 from ..network import Network
 from ..safety import SafetyConfig
-from ..service import MissionClock
+from ..service import MissionClock, velocity_setpoint
 from .controller import AgentController, AgentStep
 from .coordinator import AgentCoordinator
 from .keyspace import cell_size_m, mission_name
@@ -59,8 +57,6 @@ from .neighbours import NeighbourTable, StampClock
 
 log = logging.getLogger(__name__)
 MAV = mavlink2
-#: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
-VELOCITY_ONLY_MASK = 0x0DC7
 STATUS_PERIOD_S = 1.0
 
 
@@ -111,15 +107,10 @@ class Agent:
             bus.cell_m if bus.cell_m is not None else cell_size_m(scenario, mission, safety)
         )
         self.boot_id = secrets.randbits(32)
-        self.fleet = Fleet(self.frame)
-        self.sender = CommandSender(own_sysid=GCS_SYSID)
-        self.network = Network(
-            self.fleet,
-            self.sender,
-            rebind_after_s=max(5.0, mission.lost_after_s),
-            on_new_vehicle=self._new_vehicle,
-            on_position=self._position_in,
+        self.network = Network.for_mission(
+            self.frame, mission, on_new_vehicle=self._new_vehicle, on_position=self._position_in
         )
+        self.fleet, self.sender = self.network.fleet, self.network.sender
         self.stats = AgentStats()
         self.events: list[tuple[float, str]] = []
         self.sysid: int | None = options.sysid
@@ -228,22 +219,15 @@ class Agent:
             if self.link is not None:
                 self.link.broadcast(beat)
             k += 1
-            await self._sleep_until(k * 1.0)
-
-    async def _sleep_until(self, mission_s: float) -> None:
-        delay = self.clock.wall_of(mission_s) - self._loop.time()
-        await asyncio.sleep(max(0.0, delay))
+            await self.clock.sleep_until(k * 1.0)
 
     # -- the control tick -----------------------------------------------------------------------
     async def _control(self) -> None:
         period = self.config.period_s
         last = self.clock.now()
         while not self.coordinator.finished(self.clock.now()):
-            await self._sleep_until(last + 0.5 * period)
-            if not self._position.is_set():
-                delay = self.clock.wall_of(last + period) - self._loop.time()
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._position.wait(), max(0.0, delay))
+            await self.clock.sleep_until(last + 0.5 * period)
+            await self.clock.wait(self._position, last + period)
             self._position.clear()
             now = self.clock.now()
             if now > last + 2.0 * period:
@@ -274,7 +258,7 @@ class Agent:
             step = self.controller.step(
                 pos, own_fresh, team, control.mode, control.target, control.descend, coord.z_land
             )
-            self._send(self._setpoint(step.vel_ned, now))
+            self._send(velocity_setpoint(vehicle.sysid, step.vel_ned, int(now * 1000) & 0xFFFFFFFF))
             coord.observe(now, step, pos, team, self.sender)
             self.last_step = step
             self._record(now, pos, step, control.mode.value)
@@ -285,13 +269,6 @@ class Agent:
         self.stats.ticks += 1
         self.stats.compute_ms.append(1e3 * (time.perf_counter() - t0))
         self._drain_events(now)
-
-    def _setpoint(self, vel_ned: np.ndarray, now: float):
-        vn, ve, vd = (float(x) for x in vel_ned)
-        return MAV.MAVLink_set_position_target_local_ned_message(
-            int(now * 1000) & 0xFFFFFFFF, self.sysid, MAV.MAV_COMP_ID_AUTOPILOT1,
-            MAV.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
-        )  # fmt: skip
 
     def _record(self, now: float, pos: np.ndarray, step: AgentStep, mode: str) -> None:
         rec = self._recorder
@@ -363,8 +340,7 @@ class Agent:
         if release is None:
             self.stats.injected_drops += 1
             return
-        delay = self.clock.wall_of(release) - self._loop.time()
-        self._loop.call_later(max(0.0, delay), self._ingest_now, data)
+        self._loop.call_later(self.clock.delay_to(release), self._ingest_now, data)
 
     def _ingest_now(self, data: bytes) -> None:
         self.table.ingest(data, self.clock.now())
@@ -390,7 +366,7 @@ class Agent:
         k = 0
         while True:
             k += 1
-            await self._sleep_until(k * STATUS_PERIOD_S)
+            await self.clock.sleep_until(k * STATUS_PERIOD_S)
             if self._status is not None:
                 self._status.put(json.dumps(self.status()))
 
