@@ -47,7 +47,30 @@ class SwarmPhase(enum.Enum):
 FINISHED = frozenset({SwarmPhase.DONE, SwarmPhase.ABORTED})
 
 
-class Supervisor:
+class StartPause:
+    """The operator's start, pause and resume, answered alike by the supervisor and each agent."""
+
+    started: bool
+    paused: bool
+    events: list[str]
+
+    def _start_pause(self, verb: str) -> str | None:
+        """Apply start, pause or resume; the answer line, None for any other verb."""
+        if verb == "start":
+            self.started = True
+            return "ok: starting"
+        if verb == "pause":
+            self.paused = True
+            self.events.append("operator: pause (hover)")
+            return "ok: paused, hovering"
+        if verb == "resume":
+            self.paused = False
+            self.events.append("operator: resume")
+            return "ok: resumed"
+        return None
+
+
+class Supervisor(StartPause):
     """Owns every vehicle's lifecycle and the swarm phase."""
 
     def __init__(
@@ -250,17 +273,9 @@ class Supervisor:
             return self.status()
         if args and verb != "land":
             return f"error: {verb} takes no argument"
-        if verb == "start":
-            self.started = True
-            return "ok: starting"
-        if verb == "pause":
-            self.paused = True
-            self.events.append("operator: pause (hover)")
-            return "ok: paused, hovering"
-        if verb == "resume":
-            self.paused = False
-            self.events.append("operator: resume")
-            return "ok: resumed"
+        answer = self._start_pause(verb)
+        if answer is not None:
+            return answer
         if verb in ("land", "rtl") and not args:
             self.events.append(f"operator: {verb} all")
             self._end(now, sender, verb)

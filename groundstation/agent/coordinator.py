@@ -45,6 +45,7 @@ from ..supervisor import (
     DESCENT_TIMEOUT_S,
     DESCENT_TOLERANCE,
     STAGE_TOLERANCE,
+    StartPause,
 )
 from .controller import AgentStep
 from .neighbours import NeighbourView, has_flag, in_phases
@@ -79,7 +80,7 @@ class Control:
     descend: bool
 
 
-class AgentCoordinator:
+class AgentCoordinator(StartPause):
     """The mission of one vehicle; ``events`` collects what an operator should read."""
 
     def __init__(
@@ -304,17 +305,9 @@ class AgentCoordinator:
 
         ``only_this``: the command names this vehicle (``land`` then lands it alone; the others
         re-cover its area)."""
-        if verb == "start":
-            self.started = True
-            return "ok: starting"
-        if verb == "pause":
-            self.paused = True
-            self.events.append("operator: pause (hover)")
-            return "ok: paused, hovering"
-        if verb == "resume":
-            self.paused = False
-            self.events.append("operator: resume")
-            return "ok: resumed"
+        answer = self._start_pause(verb)
+        if answer is not None:
+            return answer
         if verb == "land" and only_this:
             self.events.append("operator: land this vehicle")
             self._land(now, sender)
