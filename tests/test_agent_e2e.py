@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from swarm_truth import closest_flying_pair
 
 from groundstation.config import load_scenario
 from groundstation.coverage.engine import evaluate
@@ -193,23 +194,14 @@ async def _watch_distances(swarm: Swarm, frame: MissionFrame, out: list[float]) 
     """Closest pair of flying vehicles, on the emulator's truth, after every physics tick."""
     closest = np.inf
     while True:
-        truths = [swarm.truth(i) for i in range(swarm.count)]
-        up = [t for t in truths if t.alive and t.flying]
-        if len(up) >= 2:
-            pos = frame.enu_from_geodetic(
-                np.array([t.lat_deg for t in up]),
-                np.array([t.lon_deg for t in up]),
-                np.array([t.alt_amsl_m - t.home[2] for t in up]),
-            )
-            d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
-            i, j = np.triu_indices(len(up), 1)
-            k = int(np.argmin(d[i, j]))
-            out.append(float(d[i[k], j[k]]))
-            if out[-1] < closest:
-                closest = out[-1]
+        pair = closest_flying_pair(swarm, frame)
+        if pair is not None:
+            out.append(pair.distance_m)
+            if pair.distance_m < closest:
+                closest = pair.distance_m
                 log.debug("t=%.2f closest pair so far: vehicles %d and %d, %.3f m at %s and %s",
-                          swarm.fleet.time_s, up[i[k]].sysid, up[j[k]].sysid, closest,
-                          np.round(pos[i[k]], 2), np.round(pos[j[k]], 2))  # fmt: skip
+                          swarm.fleet.time_s, *pair.sysids, closest,
+                          *np.round(pair.positions, 2))  # fmt: skip
         with contextlib.suppress(TimeoutError):
             await swarm.wait_until(lambda: False, 0.01)
 

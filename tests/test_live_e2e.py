@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from swarm_truth import closest_flying_pair
 
 from groundstation.frames import MissionFrame
 from groundstation.live import load_live
@@ -73,16 +74,9 @@ def optimum() -> float:
 
 async def _watch_distances(swarm: Swarm, frame: MissionFrame, out: list[float]) -> None:
     while True:
-        truths = [swarm.truth(i) for i in range(swarm.count)]
-        up = [t for t in truths if t.alive and t.flying]
-        if len(up) >= 2:
-            pos = frame.enu_from_geodetic(
-                np.array([t.lat_deg for t in up]),
-                np.array([t.lon_deg for t in up]),
-                np.array([t.alt_amsl_m - t.home[2] for t in up]),
-            )
-            d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
-            out.append(float(d[np.triu_indices(len(up), 1)].min()))
+        pair = closest_flying_pair(swarm, frame)
+        if pair is not None:
+            out.append(pair.distance_m)
         await asyncio.sleep(0.005)
 
 
