@@ -24,6 +24,8 @@ fraction of one core.
 from __future__ import annotations
 
 import argparse
+import array
+import gc
 import json
 import math
 import multiprocessing as mp
@@ -113,7 +115,9 @@ def worker(
     mission, cell_m, layout = args["mission"], args["cell_m"], args["layout"]
     bus = BusConfig(mode="client", connect=(args["router"],), multicast=False)
     lock = threading.Lock()
-    latencies: list[int] = []
+    # array('q'), not lists: the collector would walk a list of millions of ints at every full
+    # collection (py-spy showed 20 % of the workers' time in gc_collect_main).
+    latencies = array.array("q")
     window = [0, 0]  # stamps of the measured publications: [start, end) in UNIX ns
     bad = [0]
 
@@ -154,7 +158,8 @@ def worker(
     end = warm_end + int(args["window_s"] * 1e9)
     window[:] = [warm_end, end]
     seq = 0
-    lags: list[int] = []
+    lags = array.array("q")
+    gc.freeze()  # the sessions and subscriptions set up above are permanent
     cpu_start = wall_start = None
     while True:
         base = t0 + seq * period_ns
@@ -185,8 +190,8 @@ def worker(
     for s in sessions:
         s.close()
     with lock:
-        lat = np.array(latencies, dtype=np.int64)
-    out.put({"lat_ns": lat.tobytes(), "lag_ns": np.array(lags, dtype=np.int64).tobytes(),
+        lat = np.frombuffer(latencies, dtype=np.int64)
+    out.put({"lat_ns": lat.tobytes(), "lag_ns": lags.tobytes(),
              "cpu_s": cpu, "wall_s": wall, "bad": bad[0]})  # fmt: skip
 
 
