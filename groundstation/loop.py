@@ -1,7 +1,7 @@
 """One control tick, sans-I/O: fleet snapshot -> coverage -> safety filter -> NED m/s setpoints.
 
 For the vehicles that take setpoints (``controlled``), by the age of their position:
-- fresh (≤ stale_after_s): in the computation and driven;
+- fresh (≤ stale_after_s): in the computation, where dead reckoning puts it now, and driven;
 - stale (≤ lost_after_s): in the computation (others keep clear of its last position) but held at
   zero velocity; a setpoint is never computed from stale data;
 - lost (> lost_after_s, or no valid position): out of the computation, so the others re-cover
@@ -154,7 +154,13 @@ class ControlLoop:
         health = self.classify(snap)
         inside = health != Health.LOST
         fresh = health == Health.FRESH
-        pos = snap.pos_domain[inside]
+        # Fresh vehicles are taken where they are now, x + v·age (dead reckoning with the velocity
+        # measured with the position, as the agent does for its neighbours): positions arrive up
+        # to a telemetry period apart, and later under load, and an old one biases the barrier
+        # by v·age. Stale ones are held, so their last position stands.
+        age = snap.position_age_s[:, None]
+        reckoned = snap.pos_domain + np.where(fresh[:, None], snap.vel_domain * age, 0.0)
+        pos = reckoned[inside]
         pos_eval = pos.copy()
         pos_eval[:, 2] = np.maximum(pos_eval[:, 2], Z_EVAL_FLOOR)
         H = np.nan

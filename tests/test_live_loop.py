@@ -56,6 +56,26 @@ def test_stale_is_held_lost_is_excluded_and_the_rest_cover(live) -> None:
     assert np.all(np.linalg.norm(tick.vel_ned[[0, 1, 3]], axis=1) > 0.0)
 
 
+def test_fresh_positions_are_dead_reckoned_by_their_age(live) -> None:
+    """A fresh position measured `age` ago with velocity v counts at x + v·age; a stale one
+    stays where it was last seen."""
+    sc, _frame, loop = live
+    pos = sc.positions.copy()
+    vel = np.tile([0.1, -0.05, 0.02], (5, 1))
+    ages = np.array([0.0, 0.3, 1.5, 0.8, 0.1])
+    late = FleetSnapshot(10.0, np.arange(1, 6), pos, ages, ages, vel)
+    now = pos + np.where((ages <= loop.stale_after_s)[:, None], vel * ages[:, None], 0.0)
+    assert not np.allclose(now, pos)
+    zero = np.zeros(5)
+    # The same states, measured now: a stale one (index 2) must still be seen as stale.
+    fresh_now = FleetSnapshot(10.0, np.arange(1, 6), now, np.where(ages > 1.0, ages, 0.0), zero,
+                              vel)  # fmt: skip
+    a, b = loop.tick(late, Mode.COVER), loop.tick(fresh_now, Mode.COVER)
+    assert a.health.tolist() == b.health.tolist()
+    assert a.H == pytest.approx(b.H, rel=1e-12)
+    np.testing.assert_allclose(a.u_domain, b.u_domain, atol=1e-6)
+
+
 def test_setpoints_respect_the_limits_in_metres(live) -> None:
     sc, frame, loop = live
     rng = np.random.default_rng(5)
