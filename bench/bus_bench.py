@@ -43,8 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.proc import cpu_seconds
+
 RATE_HZ = 10.0
-_CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass(frozen=True)
@@ -64,12 +65,6 @@ class Result:
     router_cpu_cores: float
     cpu_us_per_delivery: float  # all processes' CPU per delivered state
     publish_lag_p99_ms: float  # how late the publishers were against their schedule
-
-
-def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime + stime
 
 
 def free_port() -> int:

@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from bench.proc import cpu_seconds
 from protocols.mavlink.codec import Packer
 from protocols.mavlink.transport import UdpEndpoint
 from sim_vehicle.config import MAX_VEHICLE_SYSID
@@ -35,7 +36,6 @@ from sim_vehicle.config import MAX_VEHICLE_SYSID
 MAV = mavlink2
 GPI = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 RATE_HZ = 10.0
-_CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
 @dataclass(frozen=True)
@@ -49,12 +49,6 @@ class Result:
     heartbeat_hz_min: float
     frames_per_s: float  # everything received, all vehicles
     bad_frames: int  # rejected by the codec on the receiving side
-
-
-def cpu_seconds(pid: int) -> float:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime + stime
 
 
 def free_port_block(n: int) -> int:
