@@ -72,7 +72,7 @@ class MissionConfig:
     converge_hold_s: float
     max_coverage_s: float
     end: str
-    obstacle_timeout_s: float = 30.0
+    obstacle_timeout_s: float
     bus: BusConfig | None = None  # [mission.bus]
     agent: AgentConfig = AGENT_DEFAULTS  # [mission.agent]
 
