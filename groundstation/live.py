@@ -24,8 +24,9 @@ from .supervisor import Supervisor
 
 
 def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
-    """The scenario with its [mission] and [safety]; ConfigError if there is no [mission] or if
-    the safety filter is off (no collision avoidance: offline analysis only)."""
+    """The scenario with its [mission] and [safety]; ConfigError if there is no [mission], if
+    the safety filter is off (no collision avoidance: offline analysis only), or if a linear
+    barrier is too stiff for the vehicles' velocity lag."""
     scenario = load_scenario(path)
     if scenario.mission is None:
         raise ConfigError("mission", f"{path} has no [mission] section (needed to fly it)")
@@ -33,7 +34,26 @@ def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
         raise ConfigError(
             "safety.mode", '"off" has no collision avoidance: offline analysis only, never flown'
         )
+    check_barrier_vs_lag(scenario.safety, scenario.mission)
     return scenario, scenario.mission, scenario.safety
+
+
+def check_barrier_vs_lag(safety: SafetyConfig, mission: MissionConfig) -> None:
+    """The filter assumes ẋ = u; a multicopter follows u with a first-order lag τ. Near the
+    barrier a linear α makes the gap g beyond d_safe obey τ·g'' + g' + a·g = 0, which
+    overshoots (the pair comes closer than d_safe) unless a·τ ≤ 1/4 (damping ratio ≥ 1).
+    Measured on the emulator's dynamics (tests/test_safety_lag.py): a = 1/s with τ = 0.7 s
+    brought a head-on pair 0.45 m inside the filter's distance; a = 0.35 held it. The cubic α
+    has zero slope at the barrier, so this bound does not apply to it."""
+    if safety.alpha != "linear":
+        return
+    bound = 1.0 / (4.0 * mission.velocity_lag_s)
+    if safety.alpha_gain > bound:
+        raise ConfigError(
+            "safety.alpha_gain",
+            f"{safety.alpha_gain:g}/s is too stiff for mission.velocity_lag_s = "
+            f"{mission.velocity_lag_s:g} s: vehicles would overshoot d_safe; use ≤ {bound:.3g}/s",
+        )
 
 
 async def run_foreground(

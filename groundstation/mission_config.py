@@ -12,6 +12,8 @@
     on_failure = "continue"        # a vehicle that cannot launch: "continue" without it, or "abort"
     min_vehicles = 1               # fewer vehicles able to fly: abort
     tracking_margin_m = 0.2        # the live filter keeps d_safe + this (vehicles lag commands)
+    velocity_lag_s = 0.7           # time constant of the vehicles' velocity response (ArduCopter
+                                   # SITL's); a linear [safety] alpha_gain must be ≤ 1/(4·this)
     stale_after_s = 1.0            # telemetry older than this: the vehicle is held at zero velocity
     lost_after_s = 3.0             # older than this: out of the computation until it returns
     obstacle_timeout_s = 30.0      # a lost (or not ours) airborne vehicle is kept clear of, as an
@@ -62,6 +64,7 @@ class MissionConfig:
     on_failure: str
     min_vehicles: int
     tracking_margin_m: float
+    velocity_lag_s: float
     stale_after_s: float
     lost_after_s: float
     healthy_timeout_s: float
@@ -153,6 +156,7 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         on_failure=table.string("on_failure", "continue", choices=ON_FAILURE),
         min_vehicles=min_vehicles,
         tracking_margin_m=table.number("tracking_margin_m", 0.2, ge=0.0),
+        velocity_lag_s=table.number("velocity_lag_s", 0.7, gt=0.0),
         stale_after_s=stale,
         lost_after_s=lost,
         healthy_timeout_s=table.number("healthy_timeout_s", 120.0, gt=0.0),

@@ -171,8 +171,10 @@ def test_inside_a_ghosts_margin_the_vehicle_moves_out(live):
     ghost = np.array([[0.3, 0.0, 0.8]])  # beyond d_safe, inside d_safe + margin
     step = controller(live).step(own, True, view(frame, ghost, age=mission.stale_after_s + 1.0),
                                  Mode.HOLD)  # fmt: skip
-    assert step.status is FilterStatus.INFEASIBLE  # the slack fallback: leave
-    assert step.u_domain[0] < -0.05  # straight away from it
+    # The ghost's row demands leaving at α(|h|)-proportional speed (the slack fallback if that
+    # is beyond the limits): straight away from it.
+    assert step.status in (FilterStatus.ACTIVE, FilterStatus.INFEASIBLE)
+    assert step.u_domain[0] < -0.05
 
 
 def test_a_ghost_overhead_may_be_landing_so_the_vehicle_below_moves_aside(live):

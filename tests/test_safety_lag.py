@@ -1,0 +1,82 @@
+"""The filter in closed loop with a lagging vehicle: sim_vehicle's dynamics, telemetry a tick old.
+
+The filter's barrier assumes ẋ = u. The emulator's ArduCopter follows u with a first-order lag
+(τ = 0.7 s) under acceleration limits, and the ground station sees positions up to one control
+period old. Near the barrier the gap beyond d_safe then obeys τ·g'' + g' + a·g = 0 for a linear
+α(h) = a·h: it overshoots unless a·τ ≤ 1/4 (`groundstation.live.check_barrier_vs_lag`). These
+tests fly vehicles straight at each other and check the distance on the dynamics' truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.configtable import ConfigError
+from groundstation.live import check_barrier_vs_lag, load_live
+from groundstation.safety import SafetyFilter
+from sim_vehicle.dynamics import AxisMode, Dynamics, Limits
+
+SCENARIO, MISSION, SAFETY = load_live(Path(__file__).resolve().parents[1] / "scenarios" /
+                                      "paper-live.toml")  # fmt: skip
+SCALE = MISSION.scale
+PERIOD_S = 1.0 / MISSION.control_rate_hz
+PHYSICS_DT_S = 0.01
+# ArduCopter's defaults as the emulator reads them (WPNAV_SPEED 10 m/s, WPNAV_ACCEL 2.5 m/s², ...).
+ARDUCOPTER = Limits(speed_xy_m_s=10.0, speed_up_m_s=2.5, speed_down_m_s=1.5, accel_xy_m_s2=2.5,
+                    accel_z_m_s2=2.5, velocity_tau_xy_s=MISSION.velocity_lag_s)  # fmt: skip
+
+
+def closest_approach_m(alpha_gain: float, start_enu_m: np.ndarray, goal_enu_m: np.ndarray) -> float:
+    """Fly every vehicle towards its goal at full speed through the live filter (d_safe plus the
+    mission's tracking margin); the smallest distance between any two, on the dynamics."""
+    cfg = replace(SAFETY, alpha_gain=alpha_gain,
+                  d_safe=SAFETY.d_safe + MISSION.tracking_margin_m / SCALE)  # fmt: skip
+    flt = SafetyFilter(cfg, SCENARIO.problem.domain, period_s=PERIOD_S)
+    dyn = Dynamics(PHYSICS_DT_S)
+    for e, n, u in start_enu_m:
+        dyn.add_body(ARDUCOPTER, (n, e, -u))
+    pairs = np.triu_indices(dyn.n, 1)
+    seen_ned = dyn.pos_ned.copy()  # what the last telemetry said: a period old at each tick
+    closest = np.inf
+    for _ in range(round(25.0 / PERIOD_S)):
+        pos = seen_ned[:, [1, 0, 2]] * [1, 1, -1] / SCALE
+        u_nom = goal_enu_m / SCALE - pos
+        u_nom[:, 2] = 0.0
+        u_nom *= SAFETY.max_speed / np.maximum(np.linalg.norm(u_nom, axis=1, keepdims=True), 1e-9)
+        u = flt.filter(pos, u_nom, SCENARIO.problem.radius(pos[:, 2])).u_safe * SCALE
+        seen_ned = dyn.pos_ned.copy()
+        for i, (e, n, up) in enumerate(u):
+            dyn.command(i, h_mode=AxisMode.VELOCITY, v_mode=AxisMode.VELOCITY, vel_ned=(n, e, -up))
+        for _ in range(round(PERIOD_S / PHYSICS_DT_S)):
+            dyn.step()
+            d = np.linalg.norm(dyn.pos_ned[:, None] - dyn.pos_ned[None], axis=2)[pairs]
+            closest = min(closest, float(d.min()))
+    return closest
+
+
+HEAD_ON = np.array([[-8.0, 0.0, 5.0], [8.0, 0.0, 5.0]])
+_ANGLES = np.linspace(0.0, 2.0 * np.pi, 6)[:-1]
+RING = np.stack([9.0 * np.cos(_ANGLES), 8.0 * np.sin(_ANGLES), np.full(5, 5.0)], axis=1)
+ENCOUNTERS = {"head-on": (HEAD_ON, HEAD_ON[::-1]), "five through the centre": (RING, -RING)}
+
+
+@pytest.mark.parametrize("name", ENCOUNTERS)
+def test_shipped_gain_keeps_lagging_vehicles_outside_the_filter_distance(name: str) -> None:
+    keep_m = SAFETY.d_safe * SCALE + MISSION.tracking_margin_m
+    closest = closest_approach_m(SAFETY.alpha_gain, *ENCOUNTERS[name])
+    # A tick of telemetry age costs at most millimetres once the loop is critically damped.
+    assert closest >= keep_m - 0.01, closest
+
+
+def test_a_stiffer_gain_overshoots_d_safe_and_is_refused() -> None:
+    """The check is needed: a = 1/s (a·τ = 0.7) brings a head-on pair inside d_safe itself."""
+    closest = closest_approach_m(1.0, *ENCOUNTERS["head-on"])
+    assert closest < SAFETY.d_safe * SCALE, closest
+    with pytest.raises(ConfigError, match=r"safety\.alpha_gain.*velocity_lag_s"):
+        check_barrier_vs_lag(replace(SAFETY, alpha_gain=1.0), MISSION)
+    check_barrier_vs_lag(replace(SAFETY, alpha="cubic", alpha_gain=1.0), MISSION)
+    check_barrier_vs_lag(SAFETY, replace(MISSION, velocity_lag_s=0.2 / SAFETY.alpha_gain))
