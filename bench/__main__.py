@@ -17,6 +17,7 @@ BENCHMARKS = (
     "live_ingest",
     "live_loop",
     "bus_bench",
+    "agent_ingest",
 )
 
 

@@ -128,7 +128,14 @@ async def fly(
         watcher = asyncio.create_task(_watch_distances(swarm, frame, distances))
         extra = asyncio.create_task(during(swarm, service)) if during else None
         try:
-            await asyncio.wait_for(asyncio.shield(run), WALL_TIMEOUT_S)
+            try:
+                await asyncio.wait_for(asyncio.shield(run), WALL_TIMEOUT_S)
+            except TimeoutError:
+                events = "; ".join(f"{t:.1f} {text}" for t, text in service.events[-10:])
+                status = service.supervisor.status()
+                raise AssertionError(
+                    f"not done in {WALL_TIMEOUT_S} s of wall time: {status}; last: {events}"
+                ) from None
             if extra is not None:
                 await asyncio.wait_for(extra, 5)
         finally:

@@ -2,8 +2,13 @@
 
 Data flows one way: link -> network (router, fleet) -> coordinator (lifecycle, team phase) and
 controller (own state + neighbours -> coverage -> eq. 13 -> NED m/s) -> link; after each tick the
-state goes out on the bus. Bus samples arrive on Zenoh's threads and are handed to the event loop
-(`loop.call_soon_threadsafe`), so every core runs on one thread.
+state goes out on the bus. Neighbours' states wait in a Zenoh ring channel per subscription
+(filled by Zenoh's own threads, no Python involved) and each tick drains them first, so every
+core runs on one thread and a state costs no thread hand-off: hearing 28 neighbours took the
+agent's process 0.046–0.051 cores this way against 0.078–0.091 with a Python callback per state
+handed to the loop (`python -m bench.agent_ingest`). A state's receipt is then the tick that
+drains it, at most a period after it arrived; its age counts from its stamp (`neighbours`).
+Command queries are rare and are handed to the event loop (`loop.call_soon_threadsafe`).
 
 The tick is phase-locked to the vehicle's telemetry, as in the central service: it runs when a
 new position has arrived (at least half a period after the last tick), or one period after the
@@ -33,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.bus import keys
@@ -58,6 +64,9 @@ from .neighbours import NeighbourTable, StampClock
 log = logging.getLogger(__name__)
 MAV = mavlink2
 STATUS_PERIOD_S = 1.0
+#: States kept per subscribed cell between two ticks (the oldest go first): far more than a
+#: cell's vehicles publish in a period, so only a tick stalled for seconds loses any.
+STATE_RING = 1024
 
 
 @dataclass
@@ -243,6 +252,7 @@ class Agent:
         coord, cfg = self.coordinator, self.config
         if coord.attach(vehicle, now):
             self._drain_events(now)
+        self._drain_states(self._subscribers.values())
         self.table.expire(now)
         team = self.table.view(now)
         if now - vehicle.last_rx <= cfg.lost_after_s:
@@ -313,22 +323,25 @@ class Agent:
             return
         self._cell = cell
         wanted = keys.cells_around(cell)
-        loop = self._loop
         for c in wanted:
             if c not in self._subscribers:
                 self._subscribers[c] = self.session.declare_subscriber(
-                    keys.cell_states(self.mission, c),
-                    lambda sample: loop.call_soon_threadsafe(
-                        self._on_state, sample.payload.to_bytes()
-                    ),
+                    keys.cell_states(self.mission, c), zenoh.handlers.RingChannel(STATE_RING)
                 )
-        for c in [c for c in self._subscribers if c not in wanted]:
-            self._subscribers.pop(c).undeclare()
+        left = [self._subscribers.pop(c) for c in list(self._subscribers) if c not in wanted]
+        self._drain_states(left)  # what arrived from the cells left behind is still news
+        for sub in left:
+            sub.undeclare()
         self.stats.resubscriptions += 1
         (x0, y0), (x1, y1) = self._domain_cells
         self._everyone_in_view = (
             x0 >= cell[0] - 1 and x1 <= cell[0] + 1 and (y0 >= cell[1] - 1 and y1 <= cell[1] + 1)
         )
+
+    def _drain_states(self, subscribers) -> None:
+        for sub in subscribers:
+            while (sample := sub.try_recv()) is not None:
+                self._on_state(sample.payload.to_bytes())
 
     def _on_state(self, data: bytes) -> None:
         self.stats.received += 1
