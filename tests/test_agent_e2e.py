@@ -43,7 +43,8 @@ from protocols.bus.query import collect
 from protocols.bus.session import open_session
 from sim_vehicle import Swarm, SwarmConfig
 
-pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
+# "flights": one at a time (the loadgroup note in pyproject.toml)
+pytestmark = [pytest.mark.slow, pytest.mark.asyncio, pytest.mark.xdist_group("flights")]
 log = logging.getLogger(__name__)
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 SPEEDUP = 5.0

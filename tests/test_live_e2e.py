@@ -36,7 +36,8 @@ from sim_vehicle.config import SwarmConfig
 from sim_vehicle.faults import LinkFaults
 from sim_vehicle.server import Swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
+# "flights": one at a time (the loadgroup note in pyproject.toml)
+pytestmark = [pytest.mark.slow, pytest.mark.asyncio, pytest.mark.xdist_group("flights")]
 log = logging.getLogger(__name__)
 MAV = mavlink2
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"

@@ -21,7 +21,8 @@ from groundstation.service import MissionService
 from groundstation.supervisor import SwarmPhase
 from sim_vehicle.server import Swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.asyncio]
+# "flights": one at a time (the loadgroup note in pyproject.toml)
+pytestmark = [pytest.mark.slow, pytest.mark.asyncio, pytest.mark.xdist_group("flights")]
 log = logging.getLogger(__name__)
 #: The emulated ArduCopter's acceleration bound, WPNAV_ACCEL and PILOT_ACCEL_Z (2.5 m/s² each:
 #: 3.5 m/s² in 3-D), in domain units/s² (10 m per unit).
