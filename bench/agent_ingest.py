@@ -23,15 +23,13 @@ import argparse
 import asyncio
 import multiprocessing as mp
 import resource
-import shutil
-import subprocess
 import sys
 import time
-from pathlib import Path
 
 import zenoh
 
-from bench.bus_bench import RATE_HZ, free_port
+from bench.bus_bench import RATE_HZ
+from bench.proc import bus_router
 from protocols.bus import keys
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Phase, VehicleState
@@ -105,12 +103,7 @@ def main() -> int:
     parser.add_argument("--warmup", type=float, default=2.0)
     parser.add_argument("--repeat", type=int, default=2)
     args = parser.parse_args()
-    exe = shutil.which("groundstation", path=str(Path(sys.executable).parent)) or "groundstation"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([exe, "bus-router", "--listen", endpoint], stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
-    try:
-        assert "listening" in router.stdout.readline()
+    with bus_router() as (endpoint, _):
         for _ in range(args.repeat):
             for mode in ("callback", "ring"):
                 pub = mp.get_context("spawn").Process(
@@ -122,9 +115,6 @@ def main() -> int:
                 per_state_us = 1e6 * cores * args.window / n
                 print(f"{mode:8s}: {n / args.window:6.0f} states/s, agent process CPU "
                       f"{cores:.3f} cores ({per_state_us:.0f} us per state)")  # fmt: skip
-    finally:
-        router.terminate()
-        router.wait(timeout=20)
     return 0
 
 

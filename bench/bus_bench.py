@@ -40,9 +40,6 @@ import math
 import multiprocessing as mp
 import os
 import resource
-import shutil
-import socket
-import subprocess
 import sys
 import threading
 import time
@@ -52,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.proc import cpu_seconds
+from bench.proc import bus_router, cpu_seconds
 
 RATE_HZ = 10.0
 
@@ -76,12 +73,6 @@ class Result:
     router_cpu_cores: float
     cpu_us_per_delivery: float  # all processes' CPU per delivered state
     publish_lag_p99_ms: float  # how late the publishers were against their schedule
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def grid(n: int, spacing_m: float) -> np.ndarray:
@@ -227,12 +218,7 @@ def worker(
 
 
 def run(layout: str, args: argparse.Namespace) -> Result:
-    exe = shutil.which("groundstation", path=str(Path(sys.executable).parent)) or "groundstation"
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([exe, "bus-router", "--listen", endpoint], stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
-    try:
-        assert "listening" in router.stdout.readline()
+    with bus_router() as (endpoint, router):
         pos = grid(args.agents, args.spacing)
         shared = {"mission": f"bench{uuid.uuid4().hex[:8]}", "cell_m": args.cell,
                   "layout": layout, "router": endpoint, "warmup_s": args.warmup,
@@ -254,9 +240,6 @@ def run(layout: str, args: argparse.Namespace) -> Result:
         results = [out.get(timeout=args.window + 120) for _ in procs]
         for p in procs:
             p.join(timeout=30)
-    finally:
-        router.terminate()
-        router.wait(timeout=20)
     run.raw = results  # for a closer look from a shell
 
     def joined(name: str) -> np.ndarray:

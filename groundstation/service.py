@@ -60,6 +60,14 @@ def velocity_setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkM
     )  # fmt: skip
 
 
+async def cancel_all(tasks: list[asyncio.Task]) -> None:
+    """Cancel background tasks and wait until each has ended (the service's and the agent's)."""
+    for task in tasks:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
 class MissionClock:
     """Mission seconds: the event loop's clock scaled by ``speedup``."""
 
@@ -199,10 +207,7 @@ class MissionService:
                 tasks.append(asyncio.create_task(self._heartbeats(), name="gcs heartbeat"))
                 await self._control()
             finally:
-                for task in tasks:
-                    task.cancel()
-                    with contextlib.suppress(asyncio.CancelledError):
-                        await task
+                await cancel_all(tasks)
                 if control_server is not None:
                     control_server.close()
                 for link in self.links:

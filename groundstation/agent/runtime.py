@@ -28,7 +28,6 @@ Fault injection for tests (`AgentOptions.faults`): received states pass a seeded
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import math
@@ -55,7 +54,7 @@ from ..mission import Phase as LifePhase
 from ..mission_config import MissionConfig
 from ..network import Network
 from ..safety import SafetyConfig
-from ..service import MissionClock, velocity_setpoint
+from ..service import MissionClock, cancel_all, velocity_setpoint
 from .controller import AgentController, AgentStep
 from .coordinator import AgentCoordinator
 from .keyspace import cell_size_m, mission_name
@@ -181,10 +180,7 @@ class Agent:
             tasks.append(asyncio.create_task(self._statuses(), name="status"))
             await self._control()
         finally:
-            for task in tasks:
-                task.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await task
+            await cancel_all(tasks)
             if self.link is not None:
                 await self.link.close()
             self.session.close()
