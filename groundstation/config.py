@@ -73,7 +73,8 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     controller.finish()
     positions = _robots(root.raw("robots"), domain)
     mission = parse_mission(root.table("mission"), positions) if root.has("mission") else None
-    safety = parse_safety(root.table("safety"), domain)
+    lag_s = mission.velocity_lag_s if mission is not None else None
+    safety = parse_safety(root.table("safety"), domain, velocity_lag_s=lag_s)
     try:
         root.finish()
     except ConfigError as err:

@@ -47,3 +47,14 @@ def test_run_refuses_the_safety_filter_off(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert err.startswith("error: safety.mode: ")
     assert err.count("\n") == 1
+
+
+def test_run_refuses_a_barrier_gain_too_stiff_for_the_vehicles_lag(tmp_path: Path, capsys) -> None:
+    text = (SCENARIOS / "paper-live.toml").read_text()
+    bad = tmp_path / "stiff.toml"
+    bad.write_text(text.replace("alpha_gain = 0.35", "alpha_gain = 1.0"))
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: safety.alpha_gain: 1/s is too stiff for mission.velocity_lag_s")
+    assert "use ≤ 0.357/s" in err
+    assert err.count("\n") == 1

@@ -17,7 +17,7 @@ import pytest
 
 from groundstation.configtable import ConfigError
 from groundstation.live import check_barrier_vs_lag, load_live
-from groundstation.safety import SafetyFilter
+from groundstation.safety import SafetyConfig, SafetyFilter
 from sim_vehicle.dynamics import AxisMode, Dynamics, Limits
 
 SCENARIO, MISSION, SAFETY = load_live(Path(__file__).resolve().parents[1] / "scenarios" /
@@ -80,3 +80,14 @@ def test_a_stiffer_gain_overshoots_d_safe_and_is_refused() -> None:
         check_barrier_vs_lag(replace(SAFETY, alpha_gain=1.0), MISSION)
     check_barrier_vs_lag(replace(SAFETY, alpha="cubic", alpha_gain=1.0), MISSION)
     check_barrier_vs_lag(SAFETY, replace(MISSION, velocity_lag_s=0.2 / SAFETY.alpha_gain))
+
+
+def test_a_live_mission_without_a_gain_gets_the_critically_damped_one(tmp_path: Path) -> None:
+    text = (Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml").read_text()
+    path = tmp_path / "no-gain.toml"
+    path.write_text(text.replace("alpha_gain = 0.35", "").replace(
+        "velocity_lag_s = 0.7", "velocity_lag_s = 0.5"))  # fmt: skip
+    assert load_live(path)[2].alpha_gain == pytest.approx(1.0 / (4.0 * 0.5))
+    cubic = tmp_path / "cubic.toml"
+    cubic.write_text(path.read_text().replace('alpha = "linear"', 'alpha = "cubic"'))
+    assert load_live(cubic)[2].alpha_gain == SafetyConfig().alpha_gain  # the lag bound is linear's

@@ -13,7 +13,8 @@ fields); they keep the filter on and every limit finite:
     alpha = "linear"         class-K function α(h) = alpha_gain·h; "cubic" is alpha_gain·h³
     alpha_gain = 4.0         1/s for "linear": h shrinks at most like e^(−alpha_gain·t); a loop
                              sampled every dt keeps h ≥ 0 if alpha_gain·dt ≤ 1, or always when
-                             the filter is given period_s (it then caps α at h/period_s)
+                             the filter is given period_s (it then caps α at h/period_s). In a
+                             live mission (linear) the default is 1/(4·[mission] velocity_lag_s)
     max_speed = 1.0          horizontal speed limit, units/s
     max_climb = 0.5          vertical speed limit, units/s
     z_min = 0.2, z_max = 3.0 altitude floor and ceiling, units (z_min > 0: Assumption 1)
@@ -92,11 +93,19 @@ class SafetyConfig:
 DEFAULTS = SafetyConfig()
 
 
-def parse_safety(table: Table, domain: Rect) -> SafetyConfig:
-    """Read a [safety] table (absent keys take the defaults); ConfigError names field, reason."""
+def parse_safety(
+    table: Table, domain: Rect, *, velocity_lag_s: float | None = None
+) -> SafetyConfig:
+    """Read a [safety] table (absent keys take the defaults); ConfigError names field, reason.
+
+    ``velocity_lag_s``: a live mission's vehicle lag τ. A linear ``alpha_gain`` left out then
+    defaults to 1/(4τ), the stiffest gain that does not overshoot d_safe with that lag
+    (`groundstation.live.check_barrier_vs_lag`), instead of the single integrator's 4.0."""
     values: dict[str, object] = {}
     for f in fields(SafetyConfig):
         default = getattr(DEFAULTS, f.name)
+        if f.name == "alpha_gain" and velocity_lag_s is not None and values["alpha"] == "linear":
+            default = 1.0 / (4.0 * velocity_lag_s)
         if f.name in _CHOICES:
             values[f.name] = table.string(f.name, default, choices=_CHOICES[f.name])
         else:
