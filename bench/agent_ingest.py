@@ -38,11 +38,12 @@ from protocols.bus.session import open_session
 MISSION = "ingest"
 
 
-def publish(router: str, count: int, seconds: float) -> None:
+def publish(router: str, count: int, seconds: float, sending) -> None:
     bus = BusConfig(mode="client", connect=(router,), multicast=False)
     sessions = [open_session(bus) for _ in range(count)]
     pubs = [s.declare_publisher(keys.state_key(MISSION, k + 1, (0, 0)))
             for k, s in enumerate(sessions)]  # fmt: skip
+    sending.set()  # every session is up: the consumer's warm-up starts now
     period = 1.0 / RATE_HZ
     t0 = time.monotonic() + period
     seq = 0
@@ -58,8 +59,8 @@ def publish(router: str, count: int, seconds: float) -> None:
         s.close()
 
 
-async def consume(mode: str, router: str, warmup_s: float, window_s: float) -> tuple[float, int]:
-    """(CPU cores, states received) over the window."""
+async def consume(mode: str, router: str, warmup_s: float, window_s: float) -> tuple[float, float]:
+    """(CPU cores, states received per second) over the window."""
     loop = asyncio.get_running_loop()
     session = open_session(BusConfig(mode="client", connect=(router,), multicast=False))
     received = [0]
@@ -91,7 +92,7 @@ async def consume(mode: str, router: str, warmup_s: float, window_s: float) -> t
     r1, elapsed = resource.getrusage(resource.RUSAGE_SELF), time.monotonic() - t0
     session.close()
     cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
-    return cpu / elapsed, received[0] - n0
+    return cpu / elapsed, (received[0] - n0) / elapsed
 
 
 def main() -> int:
@@ -106,15 +107,20 @@ def main() -> int:
     with bus_router() as (endpoint, _):
         for _ in range(args.repeat):
             for mode in ("callback", "ring"):
-                pub = mp.get_context("spawn").Process(
-                    target=publish, args=(endpoint, args.neighbours, args.warmup + args.window + 2)
+                ctx = mp.get_context("spawn")
+                sending = ctx.Event()
+                seconds = args.warmup + args.window + 2
+                pub = ctx.Process(
+                    target=publish, args=(endpoint, args.neighbours, seconds, sending)
                 )
                 pub.start()
-                cores, n = asyncio.run(consume(mode, endpoint, args.warmup, args.window))
+                if not sending.wait(timeout=60):
+                    raise RuntimeError("the publisher did not start")
+                cores, rate = asyncio.run(consume(mode, endpoint, args.warmup, args.window))
                 pub.join()
-                per_state_us = 1e6 * cores * args.window / n
-                print(f"{mode:8s}: {n / args.window:6.0f} states/s, agent process CPU "
-                      f"{cores:.3f} cores ({per_state_us:.0f} us per state)")  # fmt: skip
+                print(f"{mode:8s}: {rate:6.0f} states/s (of {args.neighbours * RATE_HZ:g}), "
+                      f"agent process CPU {cores:.3f} cores ({1e6 * cores / rate:.0f} us per "
+                      "state)")  # fmt: skip
     return 0
 
 

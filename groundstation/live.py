@@ -40,11 +40,16 @@ def load_live(path: Path) -> tuple[Scenario, MissionConfig, SafetyConfig]:
 
 def check_barrier_vs_lag(safety: SafetyConfig, mission: MissionConfig) -> None:
     """The filter assumes ẋ = u; a multicopter follows u with a first-order lag τ. Near the
-    barrier a linear α makes the gap g beyond d_safe obey τ·g'' + g' + a·g = 0, which
-    overshoots (the pair comes closer than d_safe) unless a·τ ≤ 1/4 (damping ratio ≥ 1).
+    barrier a linear α makes the gap g beyond the filter's distance (d_safe plus the tracking
+    margin) obey τ·g'' + g' + a·g = 0, which overshoots (the pair comes closer than the filter
+    keeps it) unless a·τ ≤ 1/4 (damping ratio ≥ 1). That holds for pairs that reach the barrier
+    at the rate the filter allows; one that comes into view already closing faster (a new or
+    returning neighbour) can still overshoot, by up to τ times the excess speed, which is what
+    the tracking margin is for, with the telemetry's age (at 1/(4τ) and a period of age, 3 mm).
     Measured on the emulator's dynamics (tests/test_safety_lag.py): a = 1/s with τ = 0.7 s
-    brought a head-on pair 0.45 m inside the filter's distance; a = 0.35 held it. The cubic α
-    has zero slope at the barrier, so this bound does not apply to it."""
+    brought a head-on pair to 2.09 m, 0.6 m inside the filter's 2.7 m (0.4 m inside d_safe);
+    a = 0.35 held it to 2.699 m. The cubic α has zero slope at the barrier and is not checked
+    (its slope further out can exceed 1/(4τ))."""
     if safety.alpha != "linear":
         return
     bound = 1.0 / (4.0 * mission.velocity_lag_s)
@@ -52,7 +57,8 @@ def check_barrier_vs_lag(safety: SafetyConfig, mission: MissionConfig) -> None:
         raise ConfigError(
             "safety.alpha_gain",
             f"{safety.alpha_gain:g}/s is too stiff for mission.velocity_lag_s = "
-            f"{mission.velocity_lag_s:g} s: vehicles would overshoot d_safe; use ≤ {bound:.3g}/s",
+            f"{mission.velocity_lag_s:g} s: vehicles would overshoot the filter's distance; "
+            f"use ≤ {bound:.3g}/s",
         )
 
 

@@ -19,7 +19,6 @@ so rates and timeouts keep their meaning in mission seconds).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
@@ -61,11 +60,14 @@ def velocity_setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkM
 
 
 async def cancel_all(tasks: list[asyncio.Task]) -> None:
-    """Cancel background tasks and wait until each has ended (the service's and the agent's)."""
+    """Cancel background tasks and wait until all have ended (the service's and the agent's);
+    one that had failed is logged. A cancellation of the caller itself still propagates."""
     for task in tasks:
         task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
+    for task, result in zip(tasks, await asyncio.gather(*tasks, return_exceptions=True),
+                            strict=True):  # fmt: skip
+        if isinstance(result, Exception):
+            log.error("background task %s failed: %r", task.get_name(), result)
 
 
 class MissionClock:

@@ -442,12 +442,15 @@ async def test_dropped_and_delayed_states_through_a_router_keep_everyone_apart(
         d_safe_m = load_scenario(SCENARIO).safety.d_safe * 10.0
         statuses = [t.dash.statuses[t.sysid(i)] for i in range(COUNT)]
         drops = [s["injected_drops"] for s in statuses]
+        delays = [s["injected_delays"] for s in statuses]
         lost = [s["neighbours"]["lost"] for s in statuses]
         final = _positions(t, t.dash.last_covering, range(COUNT))
         H = evaluate(load_scenario(SCENARIO).problem, final).H
-        log.info("bus faults %s: drops %s, sequence gaps %s, closest pair %.3f m (d_safe %.2f), "
-                 "H = %.6f", faults, drops, lost, min(t.distances), d_safe_m, H)  # fmt: skip
+        log.info("bus faults %s: drops %s, delayed %s, sequence gaps %s, closest pair %.3f m "
+                 "(d_safe %.2f), H = %.6f", faults, drops, delays, lost, min(t.distances),
+                 d_safe_m, H)  # fmt: skip
         assert all(d > 100 for d in drops)  # the faults really happened
+        assert all(d > 2 * n for d, n in zip(delays, drops, strict=True))  # 70 % are delayed
         assert all(n > 100 for n in lost)  # and the agents saw them as gaps
         assert min(t.distances) >= d_safe_m
 

@@ -10,7 +10,8 @@ the position) is mapped onto it by a `StampClock`.
   (a late state of the old boot cannot undo the restart).
 - A state's age counts from when its position was measured: the earlier of its receipt and its
   stamp. The stamp ages a position the sender keeps publishing while its own link is stale; the
-  receipt bounds the age when the sender's clock is ahead of ours (a clock behind ours makes its
+  receipt (in the agent, the tick that drains it: up to a period after its arrival) bounds the
+  age when the sender's clock is ahead of ours (a clock behind ours makes its
   states look older, the safe side). Stamps more than `max_future_s` ahead of our clock are
   refused (a clock that wrong cannot be trusted); clocks of different machines must be
   synchronised (NTP) to well below `stale_after_s`.

@@ -5,7 +5,7 @@ controller (own state + neighbours -> coverage -> eq. 13 -> NED m/s) -> link; af
 state goes out on the bus. Neighbours' states wait in a Zenoh ring channel per subscription
 (filled by Zenoh's own threads, no Python involved) and each tick drains them first, so every
 core runs on one thread and a state costs no thread hand-off: hearing 28 neighbours took the
-agent's process 0.046–0.051 cores this way against 0.078–0.091 with a Python callback per state
+agent's process 0.044–0.051 cores this way against 0.078–0.098 with a Python callback per state
 handed to the loop (`python -m bench.agent_ingest`). A state's receipt is then the tick that
 drains it, at most a period after it arrived; its age counts from its stamp (`neighbours`).
 Command queries are rare and are handed to the event loop (`loop.call_soon_threadsafe`).
@@ -84,6 +84,7 @@ class AgentStats:
     published: int = 0
     received: int = 0
     injected_drops: int = 0
+    injected_delays: int = 0  # states held back by the injected delay
     overruns: int = 0
     resubscriptions: int = 0
     compute_ms: list[float] = field(default_factory=list)
@@ -335,6 +336,9 @@ class Agent:
         )
 
     def _drain_states(self, subscribers) -> None:
+        """Ingest what the rings hold, ring by ring. A sender that just changed cell can thus be
+        read newest first; the older state is then dropped as a duplicate (and its gap counted
+        as lost): the counters, not the table, see the difference."""
         for sub in subscribers:
             while (sample := sub.try_recv()) is not None:
                 self._on_state(sample.payload.to_bytes())
@@ -345,11 +349,15 @@ class Agent:
             self.table.ingest(data, self.clock.now())
             return
         now = self.clock.now()
-        release = self._shaper.admit(Direction.DOWNLINK, now)
-        if release is None:
+        delay = self._shaper.admit(Direction.DOWNLINK, now)  # mission seconds from now
+        if delay is None:
             self.stats.injected_drops += 1
-            return
-        self._loop.call_later(self.clock.delay_to(release), self._ingest_now, data)
+        elif delay <= 0.0:
+            self.table.ingest(data, now)
+        else:
+            # From the drain, not the arrival: up to a period more than the delay asked for.
+            self.stats.injected_delays += 1
+            self._loop.call_later(self.clock.delay_to(now + delay), self._ingest_now, data)
 
     def _ingest_now(self, data: bytes) -> None:
         self.table.ingest(data, self.clock.now())
@@ -404,6 +412,7 @@ class Agent:
             "published": self.stats.published,
             "received": self.stats.received,
             "injected_drops": self.stats.injected_drops,
+            "injected_delays": self.stats.injected_delays,
             "compute_ms_p50": float(np.median(compute)) if compute else None,
             "neighbours": self.table.counters.as_dict(),
             "link": self.link.counters().as_dict() if self.link is not None else {},

@@ -98,9 +98,10 @@ def parse_safety(
 ) -> SafetyConfig:
     """Read a [safety] table (absent keys take the defaults); ConfigError names field, reason.
 
-    ``velocity_lag_s``: a live mission's vehicle lag τ. A linear ``alpha_gain`` left out then
-    defaults to 1/(4τ), the stiffest gain that does not overshoot d_safe with that lag
-    (`groundstation.live.check_barrier_vs_lag`), instead of the single integrator's 4.0."""
+    ``velocity_lag_s``: the vehicle lag τ of a scenario with a [mission]. A linear
+    ``alpha_gain`` left out then defaults to 1/(4τ), the stiffest gain whose closed loop with
+    that lag does not overshoot the filter's distance (`groundstation.live.check_barrier_vs_lag`),
+    instead of the single integrator's 4.0 (offline `simulate` of such a file uses it too)."""
     values: dict[str, object] = {}
     for f in fields(SafetyConfig):
         default = getattr(DEFAULTS, f.name)
