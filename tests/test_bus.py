@@ -178,46 +178,50 @@ def test_bus_table_defaults_and_values():
     )  # fmt: skip
 
 
-def test_a_cell_subscription_hears_only_its_cells():
-    """Spatial keys: a subscriber to the 3 × 3 cells around (0, 0) never gets a far state."""
+@pytest.fixture
+def linked():
+    """(mission, a, b): a fresh mission name and two sessions, b connected to a on loopback."""
     port = free_tcp_port()
-    mission = f"t{uuid.uuid4().hex[:8]}"
     a = open_session(BusConfig(listen=(f"tcp/127.0.0.1:{port}",), multicast=False))
     b = open_session(BusConfig(connect=(f"tcp/127.0.0.1:{port}",), multicast=False))
-    try:
-        got: list[int] = []
-        near = threading.Event()
-        lock = threading.Lock()
+    yield f"t{uuid.uuid4().hex[:8]}", a, b
+    b.close()
+    a.close()
 
-        def on_sample(sample) -> None:
-            with lock:
-                got.append(VehicleState.decode(sample.payload.to_bytes()).sysid)
-                if 2 in got:
-                    near.set()
 
-        subs = [
-            b.declare_subscriber(keys.cell_states(mission, c), on_sample)
-            for c in keys.cells_around((0, 0))
-        ]
-        far = a.declare_publisher(keys.state_key(mission, 1, (5, 0)))
-        close = a.declare_publisher(keys.state_key(mission, 2, (-1, 1)))
-        seq = 0
-        while not near.wait(0.02):
-            assert seq < 500, "no state delivered within 10 s"
-            far.put(sample_state(sysid=1, seq=seq).encode())
-            close.put(sample_state(sysid=2, seq=seq).encode())
-            seq += 1
-        for _ in range(20):  # the far vehicle keeps publishing: still nothing of it arrives
-            far.put(sample_state(sysid=1, seq=seq).encode())
-            close.put(sample_state(sysid=2, seq=seq).encode())
-            seq += 1
+def test_a_cell_subscription_hears_only_its_cells(linked):
+    """Spatial keys: a subscriber to the 3 × 3 cells around (0, 0) never gets a far state."""
+    mission, a, b = linked
+    got: list[int] = []
+    near = threading.Event()
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
         with lock:
-            assert 1 not in got
-        for sub in subs:
-            sub.undeclare()
-    finally:
-        a.close()
-        b.close()
+            got.append(VehicleState.decode(sample.payload.to_bytes()).sysid)
+            if 2 in got:
+                near.set()
+
+    subs = [
+        b.declare_subscriber(keys.cell_states(mission, c), on_sample)
+        for c in keys.cells_around((0, 0))
+    ]
+    far = a.declare_publisher(keys.state_key(mission, 1, (5, 0)))
+    close = a.declare_publisher(keys.state_key(mission, 2, (-1, 1)))
+    seq = 0
+    while not near.wait(0.02):
+        assert seq < 500, "no state delivered within 10 s"
+        far.put(sample_state(sysid=1, seq=seq).encode())
+        close.put(sample_state(sysid=2, seq=seq).encode())
+        seq += 1
+    for _ in range(20):  # the far vehicle keeps publishing: still nothing of it arrives
+        far.put(sample_state(sysid=1, seq=seq).encode())
+        close.put(sample_state(sysid=2, seq=seq).encode())
+        seq += 1
+    with lock:
+        assert 1 not in got
+    for sub in subs:
+        sub.undeclare()
 
 
 def test_agents_without_a_vehicle_yet_are_told_apart_by_robot():
@@ -258,3 +262,59 @@ def test_commands_collect_every_answer():
     finally:
         for s in sessions:
             s.close()
+
+
+def test_cell_subscriptions_follow_the_vehicle_and_keep_what_the_cells_left_hold(linked):
+    """The agent's rings (`protocols.bus.cells`): 3 × 3 cells, moved with the vehicle; a state
+    that reached a cell's ring before the vehicle left that cell is still delivered."""
+    import zenoh
+
+    from protocols.bus.cells import CellSubscriptions
+
+    mission, a, b = linked
+    got: list[VehicleState] = []
+    cells = CellSubscriptions(b, mission)
+    assert cells.follow((0, 0), lambda data: got.append(VehicleState.decode(data)))
+    assert len(cells) == 9
+    assert not cells.follow((0, 0), got.append)  # same cell: nothing to do
+    # b also hears every state through a wildcard, so a sends it every state whatever
+    # rings b has declared (no wait for a new subscription to reach a); and a marker put
+    # after a state on the same link arrives after it: once the marker's callback has run,
+    # the state has been put in every ring of b (one receiving task per link).
+    b.declare_subscriber(keys.all_states(mission), lambda _: None)
+    marker_key = f"swarm/{mission}/marker"
+    marked = threading.Event()
+    b.declare_subscriber(marker_key, zenoh.handlers.Callback(lambda _: marked.set(),
+                                                             indirect=False))  # fmt: skip
+    marker = a.declare_publisher(marker_key)
+    pubs = {c: a.declare_publisher(keys.state_key(mission, 10 + c[0], c))
+            for c in [(-1, 0), (2, 0), (9, 0)]}  # fmt: skip
+    for _ in range(500):  # until a knows b's subscriptions
+        marker.put(b"")
+        if marked.wait(0.02):
+            break
+    else:
+        raise AssertionError("the sessions did not connect within 10 s")
+
+    def publish(cell, seq: int) -> None:
+        """Put a state in ``cell`` and wait (for the marker, no sleep) until b has it."""
+        marked.clear()
+        pubs[cell].put(sample_state(sysid=10 + cell[0], seq=seq).encode())
+        marker.put(b"")
+        assert marked.wait(5.0), "marker lost"
+
+    publish((-1, 0), 1)
+    publish((9, 0), 1)  # far: never heard
+    cells.drain(lambda data: got.append(VehicleState.decode(data)))
+    assert [(s.sysid, s.seq) for s in got] == [(9, 1)]
+    got.clear()
+    publish((-1, 0), 2)  # sits in the ring of a cell about to be left
+    assert cells.follow((3, 0), lambda data: got.append(VehicleState.decode(data)))
+    assert [(s.sysid, s.seq) for s in got] == [(9, 2)]
+    got.clear()
+    publish((-1, 0), 3)  # no longer heard
+    publish((2, 0), 1)  # now heard
+    cells.drain(lambda data: got.append(VehicleState.decode(data)))
+    assert [(s.sysid, s.seq) for s in got] == [(12, 1)]
+    cells.close()
+    assert len(cells) == 0

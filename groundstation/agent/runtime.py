@@ -2,8 +2,8 @@
 
 Data flows one way: link -> network (router, fleet) -> coordinator (lifecycle, team phase) and
 controller (own state + neighbours -> coverage -> eq. 13 -> NED m/s) -> link; after each tick the
-state goes out on the bus. Neighbours' states wait in a Zenoh ring channel per subscription
-(filled by Zenoh's own threads, no Python involved) and each tick drains them first, so every
+state goes out on the bus. Neighbours' states wait in a Zenoh ring channel per subscribed cell
+(`protocols.bus.cells`, filled by Zenoh's own threads) and each tick drains them first, so every
 core runs on one thread and a state costs no thread hand-off: hearing 28 neighbours took the
 agent's process 0.044–0.051 cores this way against 0.078–0.098 with a Python callback per state
 handed to the loop (`python -m bench.agent_ingest`). A state's receipt is then the tick that
@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import zenoh
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.bus import keys
+from protocols.bus.cells import CellSubscriptions
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Phase, VehicleState
 from protocols.bus.session import open_session
@@ -63,9 +63,6 @@ from .neighbours import NeighbourTable, StampClock
 log = logging.getLogger(__name__)
 MAV = mavlink2
 STATUS_PERIOD_S = 1.0
-#: States kept per subscribed cell between two ticks (the oldest go first): far more than a
-#: cell's vehicles publish in a period, so only a tick stalled for seconds loses any.
-STATE_RING = 1024
 
 
 @dataclass
@@ -128,8 +125,8 @@ class Agent:
         self.started = asyncio.Event()
         self._position = asyncio.Event()
         self._seq = 0
-        self._cell: keys.Cell | None = None
-        self._subscribers: dict[keys.Cell, object] = {}
+        self._publish_cell: keys.Cell | None = None
+        self._cells: CellSubscriptions | None = None
         self._publisher = None
         self._shaper = LinkShaper(options.faults, np.random.default_rng(options.fault_seed))
         self._recorder = None
@@ -161,6 +158,7 @@ class Agent:
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
         self.session = await loop.run_in_executor(None, open_session, self.bus)
+        self._cells = CellSubscriptions(self.session, self.mission)
         tasks: list[asyncio.Task] = []
         try:
             self._queryable = self.session.declare_queryable(
@@ -249,7 +247,7 @@ class Agent:
         coord, cfg = self.coordinator, self.config
         if coord.attach(vehicle, now):
             self._drain_events(now)
-        self._drain_states(self._subscribers.values())
+        self._cells.drain(self._on_state)
         self.table.expire(now)
         team = self.table.view(now)
         if now - vehicle.last_rx <= cfg.lost_after_s:
@@ -292,12 +290,13 @@ class Agent:
     def _publish(self, vehicle: FleetVehicle, pos_domain: np.ndarray) -> None:
         pos = self.frame.enu_from_domain(pos_domain)
         cell = keys.cell_of(pos[0], pos[1], self.cell_m)
-        if cell != self._cell or self._publisher is None:
+        if cell != self._publish_cell or self._publisher is None:
             if self._publisher is not None:
                 self._publisher.undeclare()
             self._publisher = self.session.declare_publisher(
                 keys.state_key(self.mission, self.sysid, cell)
             )
+            self._publish_cell = cell
         vn, ve, vd = (v / 100.0 for v in vehicle.vel_ned_cm_s)
         self._seq += 1
         state = VehicleState(
@@ -316,32 +315,13 @@ class Agent:
     def _follow_cells(self, pos_domain: np.ndarray) -> None:
         x, y, _ = self.frame.enu_from_domain(pos_domain)
         cell = keys.cell_of(x, y, self.cell_m)
-        if cell == self._cell:
+        if not self._cells.follow(cell, self._on_state):
             return
-        self._cell = cell
-        wanted = keys.cells_around(cell)
-        for c in wanted:
-            if c not in self._subscribers:
-                self._subscribers[c] = self.session.declare_subscriber(
-                    keys.cell_states(self.mission, c), zenoh.handlers.RingChannel(STATE_RING)
-                )
-        left = [self._subscribers.pop(c) for c in list(self._subscribers) if c not in wanted]
-        self._drain_states(left)  # what arrived from the cells left behind is still news
-        for sub in left:
-            sub.undeclare()
         self.stats.resubscriptions += 1
         (x0, y0), (x1, y1) = self._domain_cells
         self._everyone_in_view = (
             x0 >= cell[0] - 1 and x1 <= cell[0] + 1 and (y0 >= cell[1] - 1 and y1 <= cell[1] + 1)
         )
-
-    def _drain_states(self, subscribers) -> None:
-        """Ingest what the rings hold, ring by ring. A sender that just changed cell can thus be
-        read newest first; the older state is then dropped as a duplicate (and its gap counted
-        as lost): the counters, not the table, see the difference."""
-        for sub in subscribers:
-            while (sample := sub.try_recv()) is not None:
-                self._on_state(sample.payload.to_bytes())
 
     def _on_state(self, data: bytes) -> None:
         self.stats.received += 1
@@ -405,7 +385,7 @@ class Agent:
             "H_local": None if step is None or math.isnan(step.H_local) else step.H_local,
             "speed": float(np.linalg.norm(step.u_domain)) if step else None,
             "settled": self.coordinator.settled,
-            "cells": len(self._subscribers),
+            "cells": len(self._cells) if self._cells is not None else 0,
             "heard": sorted(self.table.entries),
             "ticks": self.stats.ticks,
             "overruns": self.stats.overruns,
