@@ -39,22 +39,22 @@ def test_commands_are_registered(capsys: pytest.CaptureFixture[str]) -> None:
         assert name in out
 
 
-def test_run_refuses_the_safety_filter_off(tmp_path: Path, capsys) -> None:
+@pytest.mark.parametrize(
+    ("old", "new", "error"),
+    [
+        ('mode = "decentralized"', 'mode = "off"', "error: safety.mode: "),
+        ("alpha_gain = 0.35", "alpha_gain = 1.0",
+         "error: safety.alpha_gain: 1/s is too stiff for mission.velocity_lag_s = 0.7 s: vehicles "
+         "would overshoot the filter's distance; use ≤ 0.357/s"),
+    ],
+    ids=["filter off", "barrier too stiff for the vehicles' lag"],
+)  # fmt: skip
+def test_run_refuses_an_unsafe_safety_section(tmp_path: Path, capsys, old, new, error) -> None:
     text = (SCENARIOS / "paper-live.toml").read_text()
-    bad = tmp_path / "off.toml"
-    bad.write_text(text.replace('mode = "decentralized"', 'mode = "off"'))
+    assert old in text
+    bad = tmp_path / "unsafe.toml"
+    bad.write_text(text.replace(old, new))
     assert main(["run", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: safety.mode: ")
-    assert err.count("\n") == 1
-
-
-def test_run_refuses_a_barrier_gain_too_stiff_for_the_vehicles_lag(tmp_path: Path, capsys) -> None:
-    text = (SCENARIOS / "paper-live.toml").read_text()
-    bad = tmp_path / "stiff.toml"
-    bad.write_text(text.replace("alpha_gain = 0.35", "alpha_gain = 1.0"))
-    assert main(["run", str(bad)]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("error: safety.alpha_gain: 1/s is too stiff for mission.velocity_lag_s")
-    assert "use ≤ 0.357/s" in err
+    assert err.startswith(error)
     assert err.count("\n") == 1
