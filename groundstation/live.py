@@ -19,6 +19,7 @@ from .config import Scenario, load_scenario
 from .configtable import ConfigError
 from .mission_config import MissionConfig
 from .safety import SafetyConfig
+from .safety.config import lag_bound
 from .service import MissionService, ServiceOptions
 from .supervisor import Supervisor
 
@@ -52,7 +53,7 @@ def check_barrier_vs_lag(safety: SafetyConfig, mission: MissionConfig) -> None:
     (its slope further out can exceed 1/(4τ))."""
     if safety.alpha != "linear":
         return
-    bound = 1.0 / (4.0 * mission.velocity_lag_s)
+    bound = lag_bound(mission.velocity_lag_s)
     if safety.alpha_gain > bound:
         raise ConfigError(
             "safety.alpha_gain",

@@ -93,6 +93,12 @@ class SafetyConfig:
 DEFAULTS = SafetyConfig()
 
 
+def lag_bound(velocity_lag_s: float) -> float:
+    """The stiffest linear alpha_gain (1/s) that a vehicle lagging ``velocity_lag_s`` follows
+    without overshooting the barrier: 1/(4τ), critical damping (`groundstation.live`)."""
+    return 1.0 / (4.0 * velocity_lag_s)
+
+
 def parse_safety(
     table: Table, domain: Rect, *, velocity_lag_s: float | None = None
 ) -> SafetyConfig:
@@ -106,7 +112,7 @@ def parse_safety(
     for f in fields(SafetyConfig):
         default = getattr(DEFAULTS, f.name)
         if f.name == "alpha_gain" and velocity_lag_s is not None and values["alpha"] == "linear":
-            default = 1.0 / (4.0 * velocity_lag_s)
+            default = lag_bound(velocity_lag_s)
         if f.name in _CHOICES:
             values[f.name] = table.string(f.name, default, choices=_CHOICES[f.name])
         else:
