@@ -45,7 +45,7 @@ def vehicle_table(
             life.describe() if life is not None else "ignored",
             mode,
             "yes" if v.armed else "no",
-            f"{v.rel_alt_m:.1f}" if v.has_position else "–",
+            f"{v.height_m:.1f}" if v.has_position else "–",
             f"{age:.1f}",
             *_link_cells(links.get(sysid)),
             f"{v.battery_pct}%" if v.battery_pct is not None else "–",

@@ -2,8 +2,11 @@
 
 For the vehicles that take setpoints (``controlled``), by the age of their position:
 - fresh (≤ stale_after_s): in the computation, where dead reckoning puts it now, and driven;
+- uncertain (fresh, but reporting a position uncertainty above ``max_error_m``): in the
+  computation, held at zero velocity (when in doubt, the vehicle hovers);
 - stale (≤ lost_after_s): in the computation (others keep clear of its last position) but held at
-  zero velocity; a setpoint is never computed from stale data;
+  zero velocity; a setpoint is never computed from stale data (an estimator glitch that lasts
+  ends here: glitched samples are never accepted, `fleet`);
 - lost (> lost_after_s, or no valid position): out of the computation, so the others re-cover
   its area (the paper's redundancy); it is sent zero velocity, which is what it gets if its link
   comes back, and it rejoins the computation with its first fresh position.
@@ -16,6 +19,11 @@ area (they are not in the coverage computation). One is forgotten after ``forget
 mission's ``obstacle_timeout_s``, or sooner once its margin would exceed the domain's diagonal
 (it could then be anywhere in it, and the row would only push every robot at the fence).
 A vehicle on the ground (disarmed, or landed) is not an obstacle.
+Position uncertainty: each vehicle in the computation gets a clearance c_i = max(error_floor_m,
+σ_i), σ_i its reported 1-sigma 3-D uncertainty (max_error_m when it reports none), capped at
+max_error_m; the filter keeps pair (i, j) at d_safe + margin_m + c_i + c_j. For independent,
+roughly isotropic errors the separation's error along the pair's line has a standard deviation
+of √((σ_i² + σ_j²)/3), so c_i + c_j is about 2.4 of those for equal σ.
 Modes: HOLD (zero nominal velocity), STAGE (fly to the scenario's start positions), COVER (eq. 9).
 Vehicles marked ``descend`` instead sink straight down toward ``z_land`` (a managed descent before
 LAND: the optimum nests vehicles above each other closer than d_safe horizontally, so letting the
@@ -53,6 +61,7 @@ class Health(enum.IntEnum):
     FRESH = 0
     STALE = 1
     LOST = 2
+    UNCERTAIN = 3
 
 
 @dataclass(frozen=True)
@@ -68,7 +77,8 @@ class TickResult:
     H: float  # of the vehicles in the computation (nan if none)
     speed_max: float  # max ‖u‖ sent (after the filter) over the driven vehicles, units/s
     min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over the filter's pairs (inf if none),
-    # and of the obstacles' barriers (on their margin, `safety.obstacles`)
+    # and of the obstacles' barriers (on their margin, `safety.obstacles`); with clearances, a
+    # lower bound (each pair's h is on its own, larger distance)
     active: int  # vehicles in the computation
     obstacles: int  # vehicles passed to the filter as obstacles
     newest_rx: float  # arrival time of the newest position used (for latency)
@@ -89,16 +99,25 @@ class ControlLoop:
         lost_after_s: float = 3.0,
         obstacle_timeout_s: float = 30.0,
         margin_m: float = 0.0,
+        error_floor_m: float = 0.0,
+        max_error_m: float | None = None,
     ) -> None:
         """``margin_m``: kept beyond d_safe. The filter's barrier assumes ẋ = u exactly; a real
         multicopter follows a velocity command with a lag (first-order response, acceleration
         limits) and is seen through telemetry that is up to a period old, so near the barrier
-        it overshoots by a few centimetres. The margin absorbs that."""
+        it overshoots by a few centimetres. The margin absorbs that. ``error_floor_m`` and
+        ``max_error_m``: the least and the most position uncertainty a vehicle's clearance
+        counts (see the module docstring); None: uncertainty is not counted (clearance 0)."""
         self.problem = problem
         self.safety = safety
         self.frame = frame
+        self.error_floor_m = error_floor_m
+        self.max_error_m = max_error_m
         filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
-        self.filter = SafetyFilter(filter_config, problem.domain, period_s=period_s)
+        self.filter = SafetyFilter(
+            filter_config, problem.domain, period_s=period_s,
+            max_clearance=(max_error_m or 0.0) / frame.scale_m,
+        )  # fmt: skip
         # The filter's h is about the inflated distance; reported barriers are about d_safe.
         self._h_offset = filter_config.d_safe**2 - safety.d_safe**2
         self.stale_after_s = stale_after_s
@@ -116,8 +135,17 @@ class ControlLoop:
     def classify(self, snap: FleetSnapshot) -> np.ndarray:
         age = snap.position_age_s
         valid = np.all(np.isfinite(snap.pos_domain), axis=1)
-        health = np.where(age <= self.stale_after_s, Health.FRESH, Health.STALE)
+        fresh = np.full(len(age), Health.FRESH)
+        if self.max_error_m is not None:
+            fresh[snap.sigma_m > self.max_error_m] = Health.UNCERTAIN  # NaN (unknown): False
+        health = np.where(age <= self.stale_after_s, fresh, Health.STALE)
         return np.where(valid & (age <= self.lost_after_s), health, Health.LOST)
+
+    def clearance(self, snap: FleetSnapshot) -> np.ndarray | None:
+        """(N,) each vehicle's clearance in domain units (see the module docstring)."""
+        if self.max_error_m is None:
+            return None
+        return clearance_m(snap.sigma_m, self.error_floor_m, self.max_error_m) / self.frame.scale_m
 
     def obstacles(
         self, snap: FleetSnapshot, health: np.ndarray, others: FleetSnapshot | None
@@ -144,11 +172,13 @@ class ControlLoop:
         descend: np.ndarray | None = None,
         z_land: float = 0.0,
         others: FleetSnapshot | None = None,
+        hold: np.ndarray | None = None,
     ) -> TickResult:
         """Setpoints for every vehicle of ``snap``.
 
         targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land;
-        others: the known vehicles that do not take our setpoints (obstacles when airborne).
+        others: the known vehicles that do not take our setpoints (obstacles when airborne);
+        hold (N,) bool: vehicles given zero nominal velocity whatever the mode.
         """
         n = len(snap.sysids)
         health = self.classify(snap)
@@ -177,6 +207,8 @@ class ControlLoop:
             sink = descend[inside]
             u_nom[sink] = 0.0
             u_nom[sink, 2] = STAGE_GAIN * (z_land - pos[sink, 2])
+        if hold is not None and hold.any():
+            u_nom[hold[inside]] = 0.0
         driven = fresh[inside]
         u_nom[~driven] = 0.0
         u = np.zeros((n, 3))
@@ -184,7 +216,12 @@ class ControlLoop:
         obstacles = self.obstacles(snap, health, others)
         if len(pos):
             radii = self.problem.radius(pos_eval[:, 2])
-            result = self.filter.filter(pos_eval, u_nom, radii, obstacles=obstacles)
+            clearance = self.clearance(snap)
+            if clearance is not None:
+                clearance = clearance[inside]
+            result = self.filter.filter(
+                pos_eval, u_nom, radii, obstacles=obstacles, clearance=clearance
+            )
             u_in = np.where(driven[:, None], result.u_safe, 0.0)
             u[inside] = u_in
             finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
@@ -214,6 +251,13 @@ class ControlLoop:
             newest_rx=newest,
             nonfinite=int(bad.sum()),
         )
+
+
+def clearance_m(sigma_m: np.ndarray, floor_m: float, max_m: float) -> np.ndarray:
+    """(N,) clearances (m) for reported 1-sigma uncertainties: at least ``floor_m``, at most
+    ``max_m``, and ``max_m`` where a vehicle reports none (NaN)."""
+    sigma = np.where(np.isnan(sigma_m), max_m, sigma_m)
+    return np.clip(sigma, floor_m, max_m)
 
 
 def limit_vel_ned(vel_ned: np.ndarray, max_speed_m_s: float, max_climb_m_s: float) -> np.ndarray:

@@ -24,6 +24,13 @@ from .autopilots import Autopilot, LaunchStep
 from .fleet import VehicleState
 
 MAV = mavlink2
+
+
+def _message_name(msg_id: int) -> str:
+    cls = MAV.mavlink_map.get(msg_id)
+    return cls.msgname if cls is not None else str(msg_id)
+
+
 #: A refused or unanswered command of a launch step is retried after this long.
 RETRY_S = 1.0
 #: A mode change or arming that was accepted must show in the heartbeat within this long.
@@ -71,8 +78,12 @@ class VehicleLifecycle:
         position_hz: float,
         now: float,
         timeouts: LifecycleTimeouts = LifecycleTimeouts(),
+        max_error_m: float | None = None,
     ) -> None:
+        """``max_error_m``: a vehicle reporting a larger position uncertainty (1 sigma, 3-D) is
+        not healthy (None: not checked)."""
         self.sysid = sysid
+        self.max_error_m = max_error_m
         self.target = (sysid, MAV.MAV_COMP_ID_AUTOPILOT1)
         self.autopilot = autopilot
         self.takeoff_alt_m = takeoff_alt_m
@@ -95,6 +106,7 @@ class VehicleLifecycle:
         self._return_spec: tuple | None = None
         self._param_sent_at = -1e18
         self._param_ok = False
+        self._stopped_reported = 0
 
     # -- queries -------------------------------------------------------------------------------
     @property
@@ -151,14 +163,15 @@ class VehicleLifecycle:
     # -- the state machine ---------------------------------------------------------------------
     def step(self, now: float, state: VehicleState, sender: CommandSender) -> list[MAVLinkMessage]:
         """Advance on the latest ``state``; returns extra messages to send (stream fallbacks)."""
-        out = self.streams.poll(now, state.seen, sender)
+        out = self.streams.poll(now, state.seen, sender, state.msg_count)
+        self._report_stopped()
         if not self._param_ok:
             out += self._configure(now, state)
         phase = self.phase
         if phase is Phase.WAIT_HEALTHY:
             self._wait_healthy(now, state)
         elif phase is Phase.READY:
-            if self.autopilot.health_problem(state) is not None and not state.armed:
+            if self.health_problem(state) is not None and not state.armed:
                 self._enter(Phase.WAIT_HEALTHY, now)
         elif phase is Phase.LAUNCHING:
             self._launching(now, state, sender)
@@ -167,6 +180,17 @@ class VehicleLifecycle:
         elif phase is Phase.RETURNING:
             self._returning(now, state, sender)
         return out
+
+    def _report_stopped(self) -> None:
+        stopped = self.streams.stopped
+        if len(stopped) == self._stopped_reported:
+            return
+        new = stopped[self._stopped_reported :]
+        self._stopped_reported = len(stopped)
+        names = ", ".join(
+            f"{_message_name(m)} {self.streams.rates.get(m, 0.0):.0f} Hz" for m in new
+        )
+        self.events.append(f"vehicle {self.sysid}: asked to stop unused streams: {names}")
 
     def _configure(self, now: float, state: VehicleState) -> list[MAVLinkMessage]:
         """PARAM_SET of the setpoint timeout until the vehicle echoes it (or PARAM_WAIT_S)."""
@@ -194,8 +218,16 @@ class VehicleLifecycle:
             )
         ]
 
-    def _wait_healthy(self, now: float, state: VehicleState) -> None:
+    def health_problem(self, state: VehicleState) -> str | None:
+        """The autopilot's readiness (`Autopilot.health_problem`), then the uncertainty bound."""
         problem = self.autopilot.health_problem(state)
+        if problem is None and self.max_error_m is not None and state.sigma_m > self.max_error_m:
+            return (f"position uncertainty {state.sigma_m:.2f} m above "
+                    f"max_position_error_m ({self.max_error_m:g} m)")  # fmt: skip
+        return problem
+
+    def _wait_healthy(self, now: float, state: VehicleState) -> None:
+        problem = self.health_problem(state)
         self._problem = problem
         if problem is None:
             self.events.append(f"vehicle {self.sysid} healthy ({self.autopilot.name})")
@@ -212,7 +244,7 @@ class VehicleLifecycle:
         while self._satisfied(self._steps[self._step], state, now):
             if self._step + 1 == len(self._steps):
                 self.events.append(
-                    f"vehicle {self.sysid} airborne at {state.rel_alt_m:.1f} m, "
+                    f"vehicle {self.sysid} airborne at {state.height_m:.1f} m, "
                     f"{self.autopilot.mode_name(state.custom_mode)}"
                 )
                 self._enter(Phase.AIRBORNE, now)

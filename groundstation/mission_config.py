@@ -12,6 +12,10 @@
     on_failure = "continue"        # a vehicle that cannot launch: "continue" without it, or "abort"
     min_vehicles = 1               # fewer vehicles able to fly: abort
     tracking_margin_m = 0.2        # the live filter keeps d_safe + this (vehicles lag commands)
+    position_error_floor_m = 0.1   # each vehicle's position uncertainty counts at least this ...
+    max_position_error_m = 1.0     # ... and at most this: a vehicle reporting more (1 sigma, 3-D)
+                                   # is not launched, and is held in the air; one reporting none
+                                   # counts this much
     velocity_lag_s = 0.7           # time constant of the vehicles' velocity response (ArduCopter
                                    # SITL's); a linear [safety] alpha_gain must be ≤ 1/(4·this)
     stale_after_s = 1.0            # telemetry older than this: the vehicle is held at zero velocity
@@ -64,6 +68,8 @@ class MissionConfig:
     on_failure: str
     min_vehicles: int
     tracking_margin_m: float
+    position_error_floor_m: float
+    max_position_error_m: float
     velocity_lag_s: float
     stale_after_s: float
     lost_after_s: float
@@ -141,6 +147,12 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
     if not lost > stale:
         raise ConfigError(table.field("lost_after_s"), f"must be > stale_after_s ({stale:g})")
     min_vehicles = table.integer("min_vehicles", 1, ge=1)
+    floor = table.number("position_error_floor_m", 0.1, ge=0.0)
+    max_error = table.number("max_position_error_m", 1.0, gt=0.0)
+    if not max_error >= floor:
+        raise ConfigError(
+            table.field("max_position_error_m"), f"must be ≥ position_error_floor_m ({floor:g})"
+        )
     if min_vehicles > count:
         raise ConfigError(table.field("min_vehicles"), f"must be ≤ the {count} vehicles")
     config = MissionConfig(
@@ -156,6 +168,8 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         on_failure=table.string("on_failure", "continue", choices=ON_FAILURE),
         min_vehicles=min_vehicles,
         tracking_margin_m=table.number("tracking_margin_m", 0.2, ge=0.0),
+        position_error_floor_m=floor,
+        max_position_error_m=max_error,
         velocity_lag_s=table.number("velocity_lag_s", 0.7, gt=0.0),
         stale_after_s=stale,
         lost_after_s=lost,

@@ -23,7 +23,8 @@ from .frames import MissionFrame
 from .mission_config import MissionConfig
 
 MAV = mavlink2
-POSITION = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+#: The position source (`fleet`): the control loop locks its phase to these.
+POSITION = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ACK = MAV.MAVLINK_MSG_ID_COMMAND_ACK
 
 

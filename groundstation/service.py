@@ -47,7 +47,9 @@ MAV = mavlink2
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
 VELOCITY_ONLY_MASK = 0x0DC7
 _HEALTH_WORDS = {Health.FRESH: "fresh again", Health.STALE: "stale (held at zero velocity)",
-                 Health.LOST: "lost (out of the computation)"}  # fmt: skip
+                 Health.LOST: "lost (out of the computation)",
+                 Health.UNCERTAIN: "uncertain: position error above "
+                                   "max_position_error_m (held at zero velocity)"}  # fmt: skip
 
 
 def velocity_setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkMessage:
@@ -172,8 +174,9 @@ class MissionService:
         self.clock = MissionClock(self.options.speedup)
         now = self.clock.now()
         self.supervisor = Supervisor(
-            self.config, self.scenario.positions, now, z_floor=self.safety.z_min
-        )
+            self.config, self.scenario.positions, now, z_floor=self.safety.z_min,
+            d_safe=self.safety.d_safe,
+        )  # fmt: skip
         self.loop = ControlLoop(
             self.scenario.problem,
             self.safety,
@@ -183,6 +186,8 @@ class MissionService:
             lost_after_s=self.config.lost_after_s,
             obstacle_timeout_s=self.config.obstacle_timeout_s,
             margin_m=self.config.tracking_margin_m,
+            error_floor_m=self.config.position_error_floor_m,
+            max_error_m=self.config.max_position_error_m,
         )
         with LiveRecorder(self.options.out_dir, self.scenario.path) as recorder:
             self.recorder = recorder
@@ -292,7 +297,8 @@ class MissionService:
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
         descend = sup.descend_mask(snap.sysids)
-        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others)
+        hold = sup.hold_mask(snap.sysids)
+        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others, hold)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), velocity_setpoint(int(sysid), vel, boot_ms))
@@ -367,6 +373,8 @@ class MissionService:
         self.supervisor.events.clear()
         for route_event in self.router.drain_events():
             self._event(now, route_event.describe())
+        for text in self.fleet.drain_events():
+            self._event(now, text)
 
     def table(self, now: float):
         from .live_table import vehicle_table

@@ -5,6 +5,16 @@ start positions, optional) -> COVERING (the paper's controller) -> ENDING (land 
 or ABORTED (a launch failed with on_failure = "abort", or too few vehicles can fly: everyone
 airborne lands). Pause holds every vehicle at zero velocity in any flying phase.
 
+Launch from shared ground. A vehicle's pad is where it stands when it launches. It launches only
+when no airborne or launching vehicle is within clearance (d_safe + tracking margin + both
+vehicles' position clearances, horizontally) of its pad, in system-id order, so that two vehicles
+on one pad are never airborne within d_safe of each other. While the swarm waits, an airborne
+vehicle that stands over a pending pad flies to its start position (staging) and the others
+hold. A launch that could never become clear is refused with a line that names the pair and the
+distance: stage = false (nowhere to go), or the blocker's start position is itself on the pad.
+``rtl`` is refused when two vehicles' pads are within clearance of each other (they would come
+home to one point); ``land`` brings them down where they are.
+
 Operator commands (text, one per line): ``start``, ``pause``, ``resume``, ``land``, ``rtl``,
 ``land N`` (system id N only; the others re-cover its area). ``status`` answers with a summary.
 """
@@ -20,8 +30,8 @@ from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
 
 from .autopilots import Autopilot, autopilot_for
-from .fleet import Fleet, VehicleState
-from .loop import Mode, TickResult
+from .fleet import Fleet, FleetSnapshot, VehicleState
+from .loop import Mode, TickResult, clearance_m
 from .mission import LifecycleTimeouts, Phase, VehicleLifecycle
 from .mission_config import MissionConfig
 
@@ -74,10 +84,23 @@ class Supervisor(StartPause):
     """Owns every vehicle's lifecycle and the swarm phase."""
 
     def __init__(
-        self, config: MissionConfig, start_positions: np.ndarray, now: float, z_floor: float
+        self,
+        config: MissionConfig,
+        start_positions: np.ndarray,
+        now: float,
+        z_floor: float,
+        d_safe: float,
     ) -> None:
-        """``z_floor``: the safety filter's altitude floor (domain units)."""
+        """``z_floor``, ``d_safe``: the safety filter's altitude floor and distance (domain
+        units)."""
         self.config = config
+        #: Pads closer than this plus both vehicles' clearances conflict (domain units).
+        self.pad_base = d_safe + config.tracking_margin_m / config.scale
+        #: Where each launched vehicle stood when it launched (domain units).
+        self.pads: dict[int, np.ndarray] = {}
+        #: Airborne vehicles flying off a pending pad while the swarm waits.
+        self.clearing: set[int] = set()
+        self._blocked: dict[int, tuple[float, int]] = {}  # sysid -> (since, blocker)
         self.z_land = z_floor + DESCENT_ABOVE_FLOOR
         #: Vehicles in a managed descent before LAND (system id -> since when).
         self.descending: dict[int, float] = {}
@@ -145,8 +168,17 @@ class Supervisor(StartPause):
             self.config.control_rate_hz,
             now,
             self.timeouts,
+            max_error_m=self.config.max_position_error_m,
         )
         self.events.append(f"vehicle {sysid} ({autopilot.name}) is robot {robot}")
+        if autopilot.velocity_lag_s > self.config.velocity_lag_s:
+            # The barrier gain is chosen for the mission's lag (a·τ ≤ 1/4, `live`): a slower
+            # vehicle overshoots it.
+            self.events.append(
+                f"vehicle {sysid}: {autopilot.name} follows velocity commands with a lag of "
+                f"about {autopilot.velocity_lag_s:g} s, more than mission.velocity_lag_s = "
+                f"{self.config.velocity_lag_s:g} s: its barriers may overshoot"
+            )
 
     # -- every tick -----------------------------------------------------------------------------
     def step(
@@ -154,18 +186,94 @@ class Supervisor(StartPause):
     ) -> list[tuple[int, MAVLinkMessage]]:
         """Advance every lifecycle and the swarm phase; returns extra messages per system id."""
         out: list[tuple[int, MAVLinkMessage]] = []
+        launching = self.started and self.phase is SwarmPhase.WAITING
+        snap = fleet.snapshot(now) if launching else None
+        self.clearing = set()
         for sysid, life in self.lifecycles.items():
             if link_lost(sysid):
                 if self.phase is SwarmPhase.ENDING and not life.done:
                     life.fail(now, "link lost while the mission ends")
                 continue
-            if self.started and self.phase is SwarmPhase.WAITING:
-                life.launch(now)
+            if snap is not None and life.phase is Phase.READY and life.configured:
+                self._launch_if_clear(sysid, snap, now)
             out += [(sysid, m) for m in life.step(now, fleet.vehicles[sysid], sender)]
             self.events += life.events
             life.events.clear()
         self._advance(now, sender)
         return out
+
+    # -- launch from shared ground ------------------------------------------------------------
+    def _launch_if_clear(self, sysid: int, snap: FleetSnapshot, now: float) -> None:
+        """Launch ``sysid`` unless an airborne or launching vehicle is over its pad."""
+        index = snap.index()
+        me = index[sysid]
+        pad = snap.pos_domain[me]
+        if not np.all(np.isfinite(pad)):
+            return  # not placed yet: health keeps it READY only once it is, so this is brief
+        clear = self._clearance(snap)
+        blocker, apart, need = None, np.inf, 0.0
+        for k, other in enumerate(snap.sysids.tolist()):
+            life = self.lifecycles.get(other)
+            occupying = snap.airborne[k] or (life is not None and life.phase is Phase.LAUNCHING)
+            if other == sysid or not occupying or not np.all(np.isfinite(snap.pos_domain[k])):
+                continue
+            d = float(np.hypot(*(snap.pos_domain[k, :2] - pad[:2])))
+            threshold = self.pad_base + clear[me] + clear[k]
+            if d < threshold and d < apart:
+                blocker, apart, need = other, d, threshold
+        if blocker is None:
+            self._blocked.pop(sysid, None)
+            self.pads[sysid] = pad.copy()
+            self.lifecycles[sysid].launch(now)
+            return
+        self._wait_for_pad(sysid, blocker, apart, need, pad, now)
+
+    def _wait_for_pad(
+        self, sysid: int, blocker: int, apart: float, need: float, pad: np.ndarray, now: float
+    ) -> None:
+        scale = self.config.scale
+        words = (f"vehicle {blocker} is {apart * scale:.1f} m from its pad "
+                 f"(clear at {need * scale:.1f} m)")  # fmt: skip
+        since, seen = self._blocked.get(sysid, (now, -1))
+        if seen != blocker:
+            self.events.append(f"vehicle {sysid} waits to launch: {words}")
+        self._blocked[sysid] = (since, blocker)
+        ours = self.lifecycles.get(blocker)
+        if ours is not None and ours.phase is Phase.AIRBORNE:
+            if not self.config.stage:
+                self._refuse(sysid, f"{words}, and stage = false leaves it there", now)
+                return
+            start = self.start_positions[self.robot_of[blocker]]
+            off = float(np.hypot(*(start[:2] - pad[:2])))
+            if off < need:
+                self._refuse(sysid, f"{words}, and its start position is {off * scale:.1f} m "
+                             "from that pad", now)  # fmt: skip
+                return
+            self.clearing.add(blocker)
+        if now - since > self.config.stage_timeout_s:
+            self._refuse(sysid, f"{words} after {self.config.stage_timeout_s:g} s", now)
+
+    def _refuse(self, sysid: int, why: str, now: float) -> None:
+        self._blocked.pop(sysid, None)
+        self.lifecycles[sysid].fail(now, f"not launched: {why}")
+
+    def _clearance(self, snap: FleetSnapshot) -> np.ndarray:
+        """Each vehicle's position clearance (domain units), as the control loop counts it."""
+        c = self.config
+        return clearance_m(snap.sigma_m, c.position_error_floor_m, c.max_position_error_m) / c.scale
+
+    def _pad_conflict(self) -> str | None:
+        """Two launched vehicles whose pads are within clearance (floor clearances) of each
+        other: where RTL would bring both."""
+        floor = 2.0 * self.config.position_error_floor_m / self.config.scale
+        ids = sorted(self.pads)
+        for a_k, a in enumerate(ids):
+            for b in ids[a_k + 1 :]:
+                d = float(np.hypot(*(self.pads[a][:2] - self.pads[b][:2])))
+                if d < self.pad_base + floor:
+                    return (f"vehicles {a} and {b} took off {d * self.config.scale:.1f} m apart "
+                            "and RTL would bring both to that ground")  # fmt: skip
+        return None
 
     def _advance(self, now: float, sender: CommandSender) -> None:
         lives = self.lifecycles.values()
@@ -230,21 +338,36 @@ class Supervisor(StartPause):
             if fresh.any() and np.all(err[fresh] < STAGE_TOLERANCE):
                 self.events.append("at the start positions: coverage begins")
                 self._enter(SwarmPhase.COVERING, now)
+            elif fresh.any() and self._settled(tick, now):
+                # Start positions closer than the filter keeps the vehicles (d_safe plus
+                # margins) cannot all be reached: as close as it allows will do.
+                worst = float(err[fresh].max()) * self.config.scale
+                self.events.append(f"staging settled up to {worst:.1f} m from the start "
+                                   "positions (as close as the safety filter allows): "
+                                   "coverage begins")  # fmt: skip
+                self._enter(SwarmPhase.COVERING, now)
         elif self.phase is SwarmPhase.COVERING:
             if tick.active != self._active_seen:
                 self._active_seen = tick.active
                 self._converged_since = None  # the team changed: it must settle again
-            if tick.active and tick.speed_max < self.config.converge_speed:
-                if self._converged_since is None:
-                    self._converged_since = now
-                elif now - self._converged_since >= self.config.converge_hold_s:
-                    self.events.append(f"converged: H = {tick.H:.6f} with {tick.active} vehicles")
-                    self._converged_since = None
-                    self.converged_at = now
-                    if self.config.end != "hover":
-                        self._end(now, sender)
-            else:
-                self._converged_since = None
+            if self._settled(tick, now):
+                self.events.append(f"converged: H = {tick.H:.6f} with {tick.active} vehicles")
+                self.converged_at = now
+                if self.config.end != "hover":
+                    self._end(now, sender)
+
+    def _settled(self, tick: TickResult, now: float) -> bool:
+        """Every filtered speed has stayed below converge_speed for converge_hold_s."""
+        if not (tick.active and tick.speed_max < self.config.converge_speed):
+            self._converged_since = None
+            return False
+        if self._converged_since is None:
+            self._converged_since = now
+            return False
+        if now - self._converged_since < self.config.converge_hold_s:
+            return False
+        self._converged_since = None
+        return True
 
     # -- what the loop asks ---------------------------------------------------------------------
     def flying(self) -> list[int]:
@@ -252,9 +375,19 @@ class Supervisor(StartPause):
         return sorted(s for s, life in self.lifecycles.items() if life.wants_setpoints)
 
     def mode(self) -> Mode:
-        if self.paused or self.phase not in (SwarmPhase.STAGING, SwarmPhase.COVERING):
+        if self.paused:
+            return Mode.HOLD
+        if self.phase is SwarmPhase.WAITING and self.clearing:
+            return Mode.STAGE  # those over a pending pad fly off it (`hold_mask`: the others)
+        if self.phase not in (SwarmPhase.STAGING, SwarmPhase.COVERING):
             return Mode.HOLD
         return Mode.STAGE if self.phase is SwarmPhase.STAGING else Mode.COVER
+
+    def hold_mask(self, sysids: np.ndarray) -> np.ndarray | None:
+        """While the swarm waits, every vehicle that is not clearing a pad holds (None: none)."""
+        if self.phase is not SwarmPhase.WAITING:
+            return None
+        return np.array([int(s) not in self.clearing for s in sysids], dtype=bool)
 
     def descend_mask(self, sysids: np.ndarray) -> np.ndarray:
         return np.array([int(s) in self.descending for s in sysids], dtype=bool)
@@ -276,6 +409,8 @@ class Supervisor(StartPause):
         answer = self._start_pause(verb)
         if answer is not None:
             return answer
+        if verb == "rtl" and (conflict := self._pad_conflict()) is not None:
+            return f"error: rtl refused: {conflict}; use land"
         if verb in ("land", "rtl") and not args:
             self.events.append(f"operator: {verb} all")
             self._end(now, sender, verb)
@@ -304,6 +439,9 @@ class Supervisor(StartPause):
 
     def _end(self, now: float, sender: CommandSender, how: str | None = None) -> None:
         how = how or self.config.end
+        if how == "rtl" and (conflict := self._pad_conflict()) is not None:
+            self.events.append(f"end = rtl refused: {conflict}: landing instead")
+            how = "land"
         for sysid, life in self.lifecycles.items():
             if how == "rtl":
                 self.descending.pop(sysid, None)
@@ -321,6 +459,7 @@ class Supervisor(StartPause):
         self._enter(SwarmPhase.ABORTED, now)
 
     def _enter(self, phase: SwarmPhase, now: float) -> None:
+        self._converged_since = None
         self.events.append(f"mission phase: {phase.value}")
         self.phase = phase
         self.phase_since = now

@@ -60,7 +60,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=",".join(repr(c) for c in d.origin),  # exact: :g would move the homes ~20 m
         help="LAT,LON,ALT the homes are laid out around (default %(default)s)",
     )
-    p.add_argument("--spacing", type=float, default=d.spacing_m, help="metres between homes")
+    p.add_argument(
+        "--spacing", type=float, default=d.spacing_m, help="metres between homes (0: one home)"
+    )
     p.add_argument("--layout", choices=LAYOUTS, default=d.layout)
     p.add_argument(
         "--tcp-base",
@@ -88,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--physics-hz", type=float, default=d.physics_hz)
     p.add_argument("--pos-noise", type=float, default=d.pos_noise_m, help="metres, 1 sigma")
+    p.add_argument(
+        "--alt-jitter",
+        type=float,
+        default=d.alt_jitter_m,
+        metavar="M",
+        help="in flight, the home altitude, and with it GLOBAL_POSITION_INT.relative_alt and "
+        "ALTITUDE.altitude_relative, jumps between two levels M metres apart every few tenths of "
+        "a second, as PX4 SITL's did; the local position stays smooth",
+    )
     p.add_argument(
         "--param",
         action="append",
@@ -182,6 +193,7 @@ def config_from_args(args: argparse.Namespace) -> SwarmConfig:
         seed=args.seed,
         physics_hz=args.physics_hz,
         pos_noise_m=args.pos_noise,
+        alt_jitter_m=args.alt_jitter,
         faults=LinkFaults(
             loss=args.loss / 100.0, latency_s=args.latency / 1000.0, jitter_s=args.jitter / 1000.0
         ),

@@ -49,6 +49,10 @@ class SwarmConfig:
     physics_hz: float = 50.0
     #: Standard deviation of the reported position noise (true state stays noise-free), metres.
     pos_noise_m: float = 0.0
+    #: In flight, the home altitude jumps between two levels this far apart (metres; 0: off),
+    #: and relative altitudes with it, as PX4 SITL's did; the local solution and the AMSL
+    #: altitude stay smooth (`sensors.AltitudeJitter`).
+    alt_jitter_m: float = 0.0
     faults: LinkFaults = field(default_factory=LinkFaults)
     fault_events: tuple[FaultEvent, ...] = ()
     #: Sets the flavour's GCS-loss failsafe parameter; None keeps the autopilot default (off).
@@ -101,7 +105,7 @@ class SwarmConfig:
         check_number(self.origin[0], "origin.lat", ge=-90.0, le=90.0)
         check_number(self.origin[1], "origin.lon", ge=-180.0, le=180.0)
         check_number(self.origin[2], "origin.alt", ge=-500.0, le=10000.0)
-        check_number(self.spacing_m, "spacing_m", gt=0.0, le=10000.0)
+        check_number(self.spacing_m, "spacing_m", ge=0.0, le=10000.0)
         if self.layout not in LAYOUTS:
             raise ConfigError("layout", f"must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
         if self.tcp_base is not None:
@@ -124,6 +128,7 @@ class SwarmConfig:
         _integer(self.seed, "seed", lo=0)
         check_number(self.physics_hz, "physics_hz", ge=10.0, le=400.0)
         check_number(self.pos_noise_m, "pos_noise_m", ge=0.0, le=100.0)
+        check_number(self.alt_jitter_m, "alt_jitter_m", ge=0.0, le=100.0)
         self.faults.validate("faults")
         for k, event in enumerate(self.fault_events):
             event.validate(f"fault_events[{k}]", self.count)

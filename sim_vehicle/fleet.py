@@ -21,7 +21,7 @@ from sim_vehicle.flavours import FLAVOURS
 from sim_vehicle.flavours.base import FailsafeAction
 from sim_vehicle.layout import home_positions
 from sim_vehicle.params import ParamStore
-from sim_vehicle.sensors import PositionSensors
+from sim_vehicle.sensors import AltitudeJitter, PositionSensors
 from sim_vehicle.snapshot import Snapshot, take_snapshot
 from sim_vehicle.vehicle import Vehicle
 
@@ -35,8 +35,14 @@ class Fleet:
         self.dyn = Dynamics(1.0 / config.physics_hz)
         self.time_s = 0.0
         seeds = np.random.SeedSequence(config.seed)
-        sensor_seed, uid_seed, self.fault_seed = seeds.spawn(3)
+        sensor_seed, uid_seed, self.fault_seed, jitter_seed = seeds.spawn(4)
         self.sensors = PositionSensors(np.random.default_rng(sensor_seed))
+        self.jitter = (
+            AltitudeJitter(np.random.default_rng(jitter_seed), config.alt_jitter_m)
+            if config.alt_jitter_m > 0
+            else None
+        )
+        self._home_up: np.ndarray | None = None
         self._uid_high = int(uid_seed.generate_state(1)[0]) | 1
         self._origins = np.zeros((0, 3))
         self._reported: np.ndarray | None = None
@@ -63,6 +69,8 @@ class Fleet:
         )
         body = self.dyn.add_body(self.flavour.tuning(params).limits)
         self.sensors.add_body(self.config.pos_noise_m)
+        if self.jitter is not None:
+            self.jitter.add_body()
         self._origins = np.vstack([self._origins, home])
         v = Vehicle(
             index=index,
@@ -97,7 +105,9 @@ class Fleet:
         if self._snap is None:
             reported = self._reported if self._reported is not None else self.dyn.pos_ned
             o = self._origins
-            self._snap = take_snapshot(self.dyn, reported, o[:, 0], o[:, 1], o[:, 2])
+            self._snap = take_snapshot(
+                self.dyn, reported, o[:, 0], o[:, 1], o[:, 2], home_up_m=self._home_up
+            )
         return self._snap
 
     def step(self) -> list[tuple[Vehicle, list[MAVLinkMessage]]]:
@@ -105,6 +115,9 @@ class Fleet:
         self.dyn.step()
         self.time_s += self.dyn.dt_s
         self._reported = self.sensors.sample(self.dyn.pos_ned, self.dyn.dt_s)
+        if self.jitter is not None:
+            flying = np.array([v.flying for v in self.vehicles], dtype=bool)
+            self._home_up = self.jitter.sample(self.time_s, flying)
         self._snap = None
         now = self.time_s
         out = []

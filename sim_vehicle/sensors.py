@@ -53,3 +53,38 @@ class PositionSensors:
         if self.sigma.any():
             reported = reported + self.sigma[:, None] * self._rng.standard_normal(reported.shape)
         return reported
+
+
+class AltitudeJitter:
+    """A home altitude that jumps between two levels ``step_m`` apart, as PX4 SITL's did.
+
+    PX4 corrects its home altitude in steps of at least 1 m for 120 s after takeoff
+    (HomePosition.cpp, kHomePositionCorrectionTimeWindow). With SIH that moved HOME_POSITION's
+    altitude and z about once a second, and with them GLOBAL_POSITION_INT.relative_alt and
+    ALTITUDE.altitude_relative (altitude minus home): they jumped between levels 1.1-1.9 m apart
+    every few tenths of a second, while LOCAL_POSITION_NED.z and the AMSL altitude stayed
+    smooth. Here each body holds a level for a dwell drawn uniformly from ``dwell_s``, then
+    takes the other, for as long as it flies. The true state does not move.
+    """
+
+    def __init__(
+        self, rng: np.random.Generator, step_m: float, dwell_s: tuple[float, float] = (0.1, 0.5)
+    ) -> None:
+        self._rng = rng
+        self.step_m = step_m
+        self.dwell_s = dwell_s
+        self.high = np.zeros(0, dtype=bool)
+        self._switch_at = np.zeros(0)
+
+    def add_body(self) -> None:
+        self.high = np.append(self.high, False)
+        self._switch_at = np.append(self._switch_at, self._rng.uniform(*self.dwell_s))
+
+    def sample(self, now_s: float, active: np.ndarray) -> np.ndarray:
+        """(N,) metres by which each body's home altitude is raised at ``now_s``; 0 where not
+        ``active`` (SIH's jumps were in flight)."""
+        due = now_s >= self._switch_at
+        if due.any():
+            self.high[due] = ~self.high[due]
+            self._switch_at[due] = now_s + self._rng.uniform(*self.dwell_s, due.sum())
+        return np.where(active & self.high, self.step_m, 0.0)

@@ -23,6 +23,7 @@ class Snapshot:
     lon_e7: list[int]
     alt_mm: list[int]  # above mean sea level
     rel_alt_mm: list[int]  # above home
+    home_up_m: list[float]  # how far home's altitude is raised (`sensors.AltitudeJitter`)
     alt_m: list[float]
     x: list[float]  # local NED about each body's own origin (m)
     y: list[float]
@@ -47,11 +48,15 @@ def take_snapshot(
     origin_lat: np.ndarray,
     origin_lon: np.ndarray,
     origin_alt: np.ndarray,
+    home_up_m: np.ndarray | None = None,
 ) -> Snapshot:
+    """``home_up_m`` (N,): each home's altitude raised by this (`sensors.AltitudeJitter`)."""
     pos = reported_pos_ned
     lat, lon, alt = pymap3d.ned2geodetic(
         pos[:, 0], pos[:, 1], pos[:, 2], origin_lat, origin_lon, origin_alt
     )
+    home_up = np.zeros(len(pos)) if home_up_m is None else home_up_m
+    rel = -pos[:, 2] - home_up
     vel = dyn.vel_ned
     yaw = dyn.yaw
     # Tilt that produces the commanded horizontal acceleration, in the body frame.
@@ -69,7 +74,8 @@ def take_snapshot(
         lat_e7=ints(lat * 1e7),
         lon_e7=ints(lon * 1e7),
         alt_mm=ints(alt * 1e3),
-        rel_alt_mm=ints(-pos[:, 2] * 1e3),
+        rel_alt_mm=ints(rel * 1e3),
+        home_up_m=home_up.tolist(),
         alt_m=np.asarray(alt, dtype=float).tolist(),
         x=pos[:, 0].tolist(),
         y=pos[:, 1].tolist(),

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import MAVLinkMessage
+from sim_vehicle import onboard
 from sim_vehicle.faults import GpsFault
 from sim_vehicle.snapshot import Snapshot
 
@@ -17,24 +18,6 @@ if TYPE_CHECKING:
 MAV = mavlink2
 _UINT16_MAX = 0xFFFF
 _INT16_MAX = 0x7FFF
-
-# Sensors every emulated copter has (MAV_SYS_STATUS_SENSOR bits).
-_SENSORS = (
-    MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO
-    | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | MAV.MAV_SYS_STATUS_SENSOR_3D_MAG
-    | MAV.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | MAV.MAV_SYS_STATUS_SENSOR_GPS
-    | MAV.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | MAV.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | MAV.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-    | MAV.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-    | MAV.MAV_SYS_STATUS_AHRS
-    | MAV.MAV_SYS_STATUS_SENSOR_BATTERY
-    | MAV.MAV_SYS_STATUS_PREARM_CHECK
-)
 
 
 def _time_usec(v: Vehicle, now: float) -> int:
@@ -46,20 +29,20 @@ def heartbeat(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage:
 
 
 def sys_status(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage:
-    health = _SENSORS
+    words = v.flavour.sensor_words
+    health = words.health
     if not v.gps_fix(now):
         health &= ~MAV.MAV_SYS_STATUS_SENSOR_GPS
     if not v.position_ok():
         health &= ~MAV.MAV_SYS_STATUS_AHRS
-    if not v.prearm_ok(now):
+    if not v.prearm_health(now):
         health &= ~MAV.MAV_SYS_STATUS_PREARM_CHECK
     if v.battery_low:
         health &= ~MAV.MAV_SYS_STATUS_SENSOR_BATTERY
-    enabled = _SENSORS if v.armed else _SENSORS & ~MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     b = v.battery
     return MAV.MAVLink_sys_status_message(
-        onboard_control_sensors_present=_SENSORS,
-        onboard_control_sensors_enabled=enabled,
+        onboard_control_sensors_present=words.present,
+        onboard_control_sensors_enabled=words.enabled,
         onboard_control_sensors_health=health,
         load=200,
         voltage_battery=round(b.voltage_v * 1000),
@@ -79,6 +62,7 @@ def sys_status(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage:
 
 def gps_raw_int(v: Vehicle, now: float, snap: Snapshot) -> MAVLinkMessage:
     i = v.body
+    h_acc, v_acc = v.gps_accuracy_m(now)
     if not v.gps_fix(now):
         fix, eph, sats = MAV.GPS_FIX_TYPE_NO_FIX, _UINT16_MAX, 0
     elif v.gps is GpsFault.DEGRADED:
@@ -98,8 +82,8 @@ def gps_raw_int(v: Vehicle, now: float, snap: Snapshot) -> MAVLinkMessage:
         cog=snap.hdg_cdeg[i] if has_fix else _UINT16_MAX,
         satellites_visible=sats,
         alt_ellipsoid=0,
-        h_acc=0,
-        v_acc=0,
+        h_acc=round(h_acc * 1000) if has_fix else 0,
+        v_acc=round(v_acc * 1000) if has_fix else 0,
         vel_acc=0,
         hdg_acc=0,
         yaw=0,
@@ -165,17 +149,18 @@ def vfr_hud(v: Vehicle, _now: float, snap: Snapshot) -> MAVLinkMessage:
     )
 
 
-def home_position(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage | None:
+def home_position(v: Vehicle, now: float, snap: Snapshot) -> MAVLinkMessage | None:
     if not v.home_set:
         return None
     lat, lon, alt = v.origin
+    up = snap.home_up_m[v.body]  # home is where the EKF origin is, unless it is being corrected
     return MAV.MAVLink_home_position_message(
         latitude=round(lat * 1e7),
         longitude=round(lon * 1e7),
-        altitude=round(alt * 1e3),
+        altitude=round((alt + up) * 1e3),
         x=0.0,
         y=0.0,
-        z=0.0,
+        z=-up,
         q=[1.0, 0.0, 0.0, 0.0],
         approach_x=0.0,
         approach_y=0.0,
@@ -197,8 +182,9 @@ def gps_global_origin(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage
 
 
 def extended_sys_state(v: Vehicle, _now: float, _snap: Snapshot) -> MAVLinkMessage:
+    # Both SITLs report a multicopter as MAV_VTOL_STATE_MC.
     return MAV.MAVLink_extended_sys_state_message(
-        vtol_state=MAV.MAV_VTOL_STATE_UNDEFINED, landed_state=v.landed_state()
+        vtol_state=MAV.MAV_VTOL_STATE_MC, landed_state=v.landed_state()
     )
 
 
@@ -266,6 +252,7 @@ _BUILDERS: dict[int, Builder] = {
     MAV.MAVLINK_MSG_ID_BATTERY_STATUS: battery_status,
     MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT: estimator_report,
     MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: estimator_report,
+    **onboard.BUILDERS,
 }
 #: Messages that can be streamed (SET_MESSAGE_INTERVAL) and requested once (REQUEST_MESSAGE).
 STREAMABLE = frozenset(_BUILDERS)

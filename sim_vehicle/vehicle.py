@@ -34,6 +34,7 @@ from sim_vehicle.flavours.base import (
     Tuning,
 )
 from sim_vehicle.params import ParamStore
+from sim_vehicle.sensors import DEGRADED_SIGMA_M
 from sim_vehicle.setpoints import Setpoint, SetpointError, decode_global, decode_local
 from sim_vehicle.snapshot import Snapshot
 from sim_vehicle.streams import StreamScheduler
@@ -67,6 +68,8 @@ class Nav(enum.Enum):
 
 
 _FLYING = frozenset(Nav) - {Nav.GROUND, Nav.FALLING}
+#: What a ground station needs to place the local solution (HOME_POSITION, GPS_GLOBAL_ORIGIN).
+_PLACEMENT = (MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 _SETPOINT_NAVS = frozenset({Nav.HOLD, Nav.BRAKE, Nav.VELOCITY, Nav.POSITION})
 
 
@@ -317,6 +320,32 @@ class Vehicle:
             return False
         return not self.battery_low and self.gps is not GpsFault.NO_FIX
 
+    def prearm_health(self, now: float) -> bool:
+        """The PREARM health bit of SYS_STATUS: the pre-arm checks for the current mode (both
+        SITLs clear it in a mode that cannot be armed in yet: PX4 AUTO.LOITER, ArduCopter
+        GUIDED, before the EKF has a position)."""
+        return self.prearm_ok(now) and self._mode_arm_problem() is None
+
+    def _mode_arm_problem(self) -> str | None:
+        if not self.mode.armable:
+            return f"Mode {self.mode.name} not armable"
+        needs = self.mode.needs_position or self.mode.arm_needs_position
+        return "Need Position Estimate" if needs and not self.position_ok() else None
+
+    def gps_accuracy_m(self, now: float) -> tuple[float, float]:
+        """1-sigma (horizontal, vertical) accuracy of the fix it reports, metres."""
+        h, v = self.flavour.gps_accuracy_m
+        if self.gps is GpsFault.DEGRADED:
+            return h + DEGRADED_SIGMA_M, v + DEGRADED_SIGMA_M
+        return (h, v) if self.gps_fix(now) else (math.inf, math.inf)
+
+    def estimator_accuracy_m(self) -> tuple[float, float]:
+        """1-sigma (horizontal, vertical) accuracy of its position estimate, metres."""
+        h, v = self.flavour.estimator_accuracy_m
+        if self.gps is GpsFault.DEGRADED:
+            return h + DEGRADED_SIGMA_M, v + DEGRADED_SIGMA_M
+        return (h, v) if self.position_ok() else (math.inf, math.inf)
+
     def gps_fix(self, now: float) -> bool:
         started = self.boot_start is not None and now >= self.boot_start + self.timeline.gps_fix_s
         return started and self.gps is not GpsFault.NO_FIX
@@ -347,12 +376,14 @@ class Vehicle:
         started = self.boot_start is not None and now >= self.boot_start + self.timeline.gps_fix_s
         horiz = self.position_ok()
         degraded = self.gps is GpsFault.DEGRADED
+        at_rest = self.flavour.const_pos_at_rest and not self.flying
         return EstimatorState(
             attitude=started,
             horiz_abs=horiz,
-            const_pos_mode=started and not horiz,
+            const_pos_mode=started and (not horiz or at_rest),
             gps_glitch=degraded,
             pos_variance=0.8 if degraded else (0.05 if horiz else 1.0),
+            accuracy_m=self.estimator_accuracy_m(),
         )
 
     def truth(self) -> VehicleTruth:
@@ -392,11 +423,7 @@ class Vehicle:
                 reason = "Battery low" if self.battery_low else "Gyros inconsistent"
                 self._event(Event.PREARM_FAILING, reason)
                 return self.flavour.arm_refused_result
-            reason = None
-            if not self.mode.armable:
-                reason = f"Mode {self.mode.name} not armable"
-            elif self.mode.needs_position and not self.position_ok():
-                reason = "Need Position Estimate"
+            reason = self._mode_arm_problem()
             if reason is not None:
                 self._event(Event.ARM_REFUSED, reason)
                 return self.flavour.arm_refused_result
@@ -406,6 +433,8 @@ class Vehicle:
             return self.flavour.arm_refused_result
         self.armed = True
         self._event(Event.ARMED)
+        if self.flavour.announces_home:
+            self._announce(now, (MAV.MAVLINK_MSG_ID_HOME_POSITION,))  # home is set at arming
         self._set_nav(Nav.GROUND)
         self._schedule_disarm(now, self.tuning.disarm_preflight_s)
         if self.mode.kind is ModeKind.TAKEOFF:
@@ -558,6 +587,8 @@ class Vehicle:
         if not self.home_set and ekf_ready and self.gps is not GpsFault.NO_FIX:
             self.home_set = True
             self._event(Event.EKF_USING_GPS)
+            if self.flavour.announces_home:
+                self._announce(now, _PLACEMENT)
         speed = math.hypot(*self.dyn.vel_ned[self.body])
         self.battery.update(
             dt, battery_model.current_draw_a(armed=self.armed, flying=self.flying, speed_m_s=speed)
@@ -713,6 +744,14 @@ class Vehicle:
                 b, h_mode=AxisMode.POSITION, v_mode=AxisMode.POSITION,
                 pos_ned=(0.0, 0.0, here[2]),
             )  # fmt: skip
+
+    def _announce(self, now: float, msg_ids: tuple[int, ...]) -> None:
+        """Send these messages once, unasked."""
+        snap = self.snapshot()
+        for msg_id in msg_ids:
+            msg = telemetry.build(self, msg_id, now, snap)
+            if msg is not None:
+                self._outbox.append(msg)
 
     def _event(self, event: Event, detail: str = "") -> None:
         report = self.flavour.status_text(event, detail)

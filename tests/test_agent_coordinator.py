@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from vehicle_states import place, set_height
 
 from groundstation.agent.controller import AgentStep
 from groundstation.agent.coordinator import LINGER_S, AgentCoordinator
@@ -34,12 +35,12 @@ def vehicle(*, flying: bool, rel_alt_m: float = 3.0) -> VehicleState:
     v = VehicleState(1, autopilot=MAV.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=GUIDED)
     v.sensors_present = v.sensors_enabled = v.sensors_health = PREARM
     v.estimator_flags = MAV.EKF_POS_HORIZ_ABS
-    v.position_at = v.last_rx = v.heartbeat_at = 0.0
-    v.lat_e7, v.lon_e7 = -353632620, 1491652370
+    v.last_rx = v.heartbeat_at = 0.0
+    place(v)
     v.params["GUID_TIMEOUT"] = SETPOINT_TIMEOUT_S
     if flying:
         v.base_mode = MAV.MAV_MODE_FLAG_SAFETY_ARMED
-        v.rel_alt_mm = round(rel_alt_m * 1000)
+        set_height(v, rel_alt_m)
         v.landed_state = MAV.MAV_LANDED_STATE_IN_AIR
     else:
         v.landed_state = MAV.MAV_LANDED_STATE_ON_GROUND

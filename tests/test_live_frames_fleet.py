@@ -87,11 +87,27 @@ def test_a_vehicle_exists_once_it_sent_a_vehicle_heartbeat() -> None:
     assert fleet.ignored == 3
 
 
+def local(boot_ms: int, x: float, y: float, z: float, vel=(0.0, 0.0, 0.0), sysid: int = 1):
+    return packed(MAV.MAVLink_local_position_ned_message(boot_ms, x, y, z, *vel), sysid)
+
+
+def origin(lat: float, lon: float, alt_m: float = 584.0, sysid: int = 1):
+    msg = MAV.MAVLink_gps_global_origin_message(int(lat * 1e7), int(lon * 1e7), int(alt_m * 1e3))
+    return packed(msg, sysid)
+
+
+def home(lat: float, lon: float, alt_m: float, xyz, sysid: int = 1):
+    msg = MAV.MAVLink_home_position_message(
+        int(lat * 1e7), int(lon * 1e7), int(alt_m * 1e3), *xyz, [1, 0, 0, 0], 0, 0, 0
+    )
+    return packed(msg, sysid)
+
+
 def test_invalid_positions_are_dropped_and_counted() -> None:
     fleet = Fleet(FRAME)
     fleet.ingest(heartbeat(), 0.0)
     good = position(60_000, FRAME.lat_deg + 1e-4, FRAME.lon_deg, 5.0)
-    assert fleet.ingest(good, 1.0).position_at == 1.0
+    assert fleet.ingest(good, 1.0).global_at == 1.0
     for bad in (
         position(2000, 95.0, 0.0, 5.0),  # latitude out of range
         position(2000, 0.0, 0.0, 5.0),  # ArduPilot's "no position"
@@ -101,40 +117,66 @@ def test_invalid_positions_are_dropped_and_counted() -> None:
         fleet.ingest(bad, 2.0)
     v = fleet.vehicles[1]
     assert v.rejected == 4
-    assert v.position_at == 1.0
-    assert v.position_boot_ms == 60_000
+    assert v.global_at == 1.0
+    assert v.global_boot_ms == 60_000
     rebooted = position(5, FRAME.lat_deg, FRAME.lon_deg, 0.0)  # boot clock restarted: accepted
     fleet.ingest(rebooted, 30.0)
-    assert v.position_at == 30.0
+    assert v.global_at == 30.0
+    assert fleet.ingest(local(1000, 1.0, 2.0, -3.0), 31.0).position_at == 31.0
+    for bad in (
+        local(1100, math.nan, 2.0, -3.0),
+        local(1100, 2e5, 2.0, -3.0),  # 200 km from its origin
+        local(1100, 1.0, 2.0, -3.0, vel=(500.0, 0.0, 0.0)),  # 500 m/s
+        local(900, 1.0, 2.0, -3.0),  # older
+    ):
+        fleet.ingest(bad, 32.0)
+    assert v.rejected == 8
+    assert v.local_ned == (1.0, 2.0, -3.0)
+    assert v.position_at == 31.0
 
 
-def test_snapshot_in_domain_units_with_ages() -> None:
+def placed_fleet(sysids=(1, 2, 3)) -> Fleet:
+    """Vehicles with their EKF origins at known mission-frame points (ENU m)."""
     fleet = Fleet(FRAME)
-    for sysid in (1, 2, 3):
+    for sysid in sysids:
         fleet.ingest(heartbeat(sysid), 0.0)
+    return fleet
+
+
+def test_snapshot_places_each_local_solution_through_its_own_origin_and_home() -> None:
+    fleet = placed_fleet()
+    # Vehicle 1's EKF origin 12 m east, 4 m south of the mission origin, at 590 m AMSL; its home
+    # 0.5 m below that origin (x, y, z in its local frame). Vehicle 2's origin elsewhere.
     lat, lon = FRAME.geodetic_from_enu(np.array([[12.0, -4.0, 0.0], [-3.0, 7.0, 0.0]]))
-    fleet.ingest(position(10, lat[0], lon[0], 6.0, sysid=1), 1.0)
-    fleet.ingest(position(10, lat[1], lon[1], 2.0, sysid=2), 1.5)
+    fleet.ingest(origin(lat[0], lon[0], 590.0, sysid=1), 0.5)
+    fleet.ingest(home(lat[0], lon[0], 589.5, (0.0, 0.0, 0.5), sysid=1), 0.5)
+    fleet.ingest(origin(lat[1], lon[1], sysid=2), 0.5)
+    fleet.ingest(home(lat[1], lon[1], 584.0, (1.0, -1.0, 0.0), sysid=2), 0.5)
+    fleet.ingest(local(10, 2.0, 3.0, -5.5, sysid=1), 1.0)  # 2 m north, 3 m east, 6 m above home
+    fleet.ingest(local(10, -1.0, 1.0, -2.0, sysid=2), 1.5)
+    fleet.ingest(local(10, 0.0, 0.0, 0.0, sysid=3), 1.5)  # no origin: cannot be placed
     snap = fleet.snapshot(2.0)
     assert snap.sysids.tolist() == [1, 2, 3]
-    # 1e-7 degree steps of GLOBAL_POSITION_INT are about 1 cm: 1e-3 domain units at 10 m/unit.
-    expected = [[1.2, -0.4, 0.6], [-0.3, 0.7, 0.2]]
+    expected = [[(12.0 + 3.0) / 10, (-4.0 + 2.0) / 10, 6.0 / 10],
+                [(-3.0 + 1.0) / 10, (7.0 - 1.0) / 10, 2.0 / 10]]  # fmt: skip
+    # The origin's 1e-7 degree steps are about 1 cm: 1e-3 domain units at 10 m/unit.
     np.testing.assert_allclose(snap.pos_domain[:2], expected, atol=1.5e-3)
     assert np.all(np.isnan(snap.pos_domain[2]))
-    np.testing.assert_allclose(snap.position_age_s, [1.0, 0.5, np.inf])
+    np.testing.assert_allclose(snap.position_age_s, [1.0, 0.5, 0.5])
     assert snap.index() == {1: 0, 2: 1, 3: 2}
+    assert fleet.vehicles[1].height_m == pytest.approx(6.0)
+    assert not fleet.vehicles[3].has_position
 
 
-def test_snapshot_carries_measured_velocity_and_airborne() -> None:
-    """GLOBAL_POSITION_INT's vx, vy, vz (NED cm/s) in domain units/s; airborne = armed and not
-    landed (EXTENDED_SYS_STATE), as last reported."""
-    fleet = Fleet(FRAME)
-    for sysid in (1, 2, 3):
-        fleet.ingest(heartbeat(sysid), 0.0)  # armed (base_mode 217)
-    msg = MAV.MAVLink_global_position_int_message(
-        10, int(FRAME.lat_deg * 1e7), int(FRAME.lon_deg * 1e7), 590000, 6000, 100, -200, 50, 0
-    )
-    fleet.ingest(packed(msg, 1), 1.0)
+def test_snapshot_carries_measured_velocity_uncertainty_and_airborne() -> None:
+    """LOCAL_POSITION_NED's vx, vy, vz (NED m/s) in domain units/s; the reported 1-sigma error;
+    airborne = armed and not landed (EXTENDED_SYS_STATE), as last reported."""
+    fleet = placed_fleet()
+    fleet.ingest(local(10, 0.0, 0.0, -6.0, vel=(1.0, -2.0, 0.5), sysid=1), 1.0)
+    estimator = MAV.MAVLink_estimator_status_message(0, 0x3FF, 0, 0, 0, 0, 0, 0, 0.3, 0.4)
+    fleet.ingest(packed(estimator, 1), 1.0)
+    gps = MAV.MAVLink_gps_raw_int_message(0, 3, 0, 0, 0, 80, 80, 0, 0, 10, 0, 600, 800, 0, 0)
+    fleet.ingest(packed(gps, 2), 1.0)
     landed = MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_ON_GROUND)
     fleet.ingest(packed(landed, 2), 1.0)
     disarmed = MAV.MAVLink_heartbeat_message(2, 3, 81, 4, 3, 3)
@@ -142,4 +184,72 @@ def test_snapshot_carries_measured_velocity_and_airborne() -> None:
     snap = fleet.snapshot(2.0)
     # north 1 m/s, east −2 m/s, down 0.5 m/s: x (east) −0.2, y (north) 0.1, z (up) −0.05 units/s
     np.testing.assert_allclose(snap.vel_domain[0], [-0.2, 0.1, -0.05])
+    # The estimator's own accuracy (PX4), else the GPS's (ArduPilot), else unknown.
+    np.testing.assert_allclose(snap.sigma_m, [0.5, 1.0, np.nan])
     assert snap.airborne.tolist() == [True, False, False]
+
+
+def test_a_step_the_velocity_cannot_explain_is_a_glitch_dropped_counted_and_reported() -> None:
+    fleet = placed_fleet((1,))
+    v = fleet.vehicles[1]
+    # Flying north at 2 m/s, sampled at 10 Hz: consistent, accepted.
+    for k in range(10):
+        fleet.ingest(local(1000 + 100 * k, 0.2 * k, 0.0, -5.0, vel=(2.0, 0.0, 0.0)), 0.1 * k)
+    assert v.local_ned == pytest.approx((1.8, 0.0, -5.0))
+    # The altitude jumps by 1.3 m for one sample (PX4 SIH's global altitude did), then back.
+    fleet.ingest(local(2000, 2.0, 0.0, -6.3, vel=(2.0, 0.0, 0.0)), 1.0)
+    assert v.local_ned == pytest.approx((1.8, 0.0, -5.0))  # never stored
+    assert v.position_at == pytest.approx(0.9)
+    fleet.ingest(local(2100, 2.2, 0.0, -5.0, vel=(2.0, 0.0, 0.0)), 1.1)
+    assert v.local_ned == pytest.approx((2.2, 0.0, -5.0))
+    assert v.local_track.glitches == 1
+    assert fleet.glitches == 1
+    assert v.rejected == 1
+    (event,) = fleet.drain_events()
+    assert event.startswith("vehicle 1: LOCAL_POSITION_NED jumped 1.30 m")
+    assert fleet.drain_events() == []
+
+
+def test_a_level_that_stays_is_accepted_once_the_kinematic_bound_covers_it() -> None:
+    """A reset that stays (3 m east at once, hovering) is rejected until the bound 0.5 m +
+    a·T²/4 (a = 5 m/s²) reaches 3 m, at T = √2 s; the vehicle's position is stale by then."""
+    fleet = placed_fleet((1,))
+    v = fleet.vehicles[1]
+    fleet.ingest(local(1000, 0.0, 0.0, -5.0), 0.0)
+    accepted = []
+    for k in range(1, 30):
+        fleet.ingest(local(1000 + 100 * k, 0.0, 3.0, -5.0), 0.1 * k)
+        accepted.append(v.local_ned == (0.0, 3.0, -5.0))
+    first = accepted.index(True) + 1
+    assert first == 15  # T = 1.5 s: the first sample past √2 s
+    assert v.local_track.glitches == 14
+    assert all(accepted[first - 1 :])
+    (event,) = fleet.drain_events()
+    assert "LOCAL_POSITION_NED jumped 3.00 m" in event
+
+
+def test_origin_and_home_are_frozen_in_the_air() -> None:
+    fleet = placed_fleet((1,))
+    fleet.ingest(origin(FRAME.lat_deg, FRAME.lon_deg), 0.0)
+    fleet.ingest(home(FRAME.lat_deg, FRAME.lon_deg, 584.0, (0.0, 0.0, 0.0)), 0.0)
+    air = MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_IN_AIR)
+    fleet.ingest(packed(air), 1.0)
+    moved_lat = FRAME.lat_deg + 1e-4  # 11 m north
+    fleet.ingest(origin(moved_lat, FRAME.lon_deg), 2.0)
+    fleet.ingest(home(moved_lat, FRAME.lon_deg, 584.0, (0.0, 0.0, 0.0)), 2.0)
+    v = fleet.vehicles[1]
+    assert v.origin_e7[0] == int(FRAME.lat_deg * 1e7)
+    assert v.home_e7[0] == int(FRAME.lat_deg * 1e7)
+    fleet.ingest(home(moved_lat, FRAME.lon_deg, 585.2, (0.0, 0.0, -1.2)), 2.5)  # PX4 does
+    assert v.rejected == 3
+    assert fleet.drain_events() == [
+        "vehicle 1: GPS_GLOBAL_ORIGIN moved 11.1 m in the air: the one from before takeoff is "
+        "kept for this flight",
+        "vehicle 1: HOME_POSITION moved 11.1 m in the air: the one from before takeoff is kept "
+        "for this flight",
+    ]  # once a flight each
+    ground = MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_ON_GROUND)
+    fleet.ingest(packed(ground), 3.0)
+    fleet.ingest(origin(moved_lat, FRAME.lon_deg), 4.0)  # on the ground it may change
+    assert v.origin_e7[0] == int(moved_lat * 1e7)
+    assert v.origin_en_m[1] == pytest.approx(11.1, abs=0.1)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from vehicle_states import place, set_height
 
 from groundstation.autopilots import PX4, ArduPilot, LaunchStep
 from groundstation.fleet import VehicleState
@@ -25,7 +26,7 @@ def healthy_state(sysid: int = 1) -> VehicleState:
     v = VehicleState(sysid)
     v.sensors_present = v.sensors_enabled = v.sensors_health = SENSORS
     v.estimator_flags = GOOD_EKF
-    v.position_at = 0.0
+    place(v)
     v.landed_state = MAV.MAV_LANDED_STATE_ON_GROUND
     v.params.update(GUID_TIMEOUT=0.5, COM_OF_LOSS_T=0.5)  # as echoed by PARAM_VALUE
     return v
@@ -104,7 +105,7 @@ def test_streams_are_requested_at_once() -> None:
     h = Harness(ArduPilot())
     h.life.step(0.0, h.state, h.sender)
     asked = [m.param1 for _, m in h.sender.poll(0.0)]
-    assert asked == [MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT]  # then one at a time, queued
+    assert asked == [MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED]  # then one at a time, queued
     assert h.life.streams.missing(0.0, h.state.seen)
 
 
@@ -134,11 +135,11 @@ def test_ardupilot_guided_arm_takeoff_with_retries_and_self_disarm() -> None:
     (cmd,) = h.tick()
     assert cmd[0] == MAV.MAV_CMD_NAV_TAKEOFF
     h.state.landed_state = MAV.MAV_LANDED_STATE_IN_AIR
-    h.state.rel_alt_mm = 1500
+    set_height(h.state, 1.5)
     h.tick()
     assert h.life.phase is Phase.LAUNCHING
     assert not h.life.wants_setpoints  # ArduCopter ignores setpoints before the takeoff ends
-    h.state.rel_alt_mm = 2900
+    set_height(h.state, 2.9)
     h.tick()
     assert h.life.phase is Phase.AIRBORNE
     assert h.life.wants_setpoints
@@ -156,7 +157,7 @@ def test_px4_streams_setpoints_before_offboard() -> None:
     assert math.isnan(cmd[1][6])  # PX4's own takeoff altitude; the climb to 3 m comes later
     h.state.custom_mode = (4 << 16) | (2 << 24)  # AUTO.TAKEOFF
     h.state.landed_state = MAV.MAV_LANDED_STATE_IN_AIR
-    h.state.rel_alt_mm = 2500
+    set_height(h.state, 2.5)
     h.tick()
     assert not h.life.wants_setpoints
     h.state.custom_mode = (4 << 16) | (3 << 24)  # AUTO.LOITER: takeoff complete
@@ -196,7 +197,7 @@ def test_leaving_guided_in_flight_re_engages_and_failsafe_modes_are_respected() 
     h.state.custom_mode = 4
     h.state.base_mode |= ARMED
     h.state.landed_state = MAV.MAV_LANDED_STATE_IN_AIR
-    h.state.rel_alt_mm = 3000
+    set_height(h.state, 3.0)
     h.tick()
     h.tick()
     assert h.life.phase is Phase.AIRBORNE

@@ -142,7 +142,9 @@ def test_vehicle_step_equals_the_fleet_tick_for_that_vehicle(live) -> None:
 def test_supervisor_operator_commands_and_managed_landing() -> None:
     sc = scenario({"autostart": False})
     sender = CommandSender(own_sysid=255)
-    sup = Supervisor(sc.mission, sc.positions, 0.0, z_floor=sc.safety.z_min)
+    sup = Supervisor(
+        sc.mission, sc.positions, 0.0, z_floor=sc.safety.z_min, d_safe=sc.safety.d_safe
+    )
     assert not sup.started
     assert sup.command("start", 0.0, sender) == "ok: starting"
     assert sup.command("pause", 0.0, sender).startswith("ok")
@@ -257,3 +259,24 @@ def test_obstacle_timeout_is_read_and_checked() -> None:
     assert scenario({"obstacle_timeout_s": 12.0}).mission.obstacle_timeout_s == 12.0
     with pytest.raises(ConfigError, match=r"mission\.obstacle_timeout_s: must be > 0"):
         scenario({"obstacle_timeout_s": 0.0})
+
+
+def test_each_vehicle_s_reported_uncertainty_is_its_clearance_and_too_much_holds_it(live) -> None:
+    sc, frame, _loop = live
+    loop = ControlLoop(sc.problem, sc.safety, frame, period_s=0.1, margin_m=0.2,
+                       error_floor_m=0.1, max_error_m=1.0)  # fmt: skip
+    pos = sc.positions.copy()
+    sigma = np.array([0.05, 0.5, np.nan, 2.0, 0.3])
+    n = len(pos)
+    state = FleetSnapshot(10.0, np.arange(1, n + 1), pos, np.zeros(n), np.zeros(n),
+                          sigma_m=sigma)  # fmt: skip
+    # floor 0.1; reported; none reported: the maximum; above the maximum: capped (and held)
+    np.testing.assert_allclose(loop.clearance(state) * frame.scale_m, [0.1, 0.5, 1.0, 1.0, 0.3])
+    tick = loop.tick(state, Mode.COVER)
+    assert tick.health.tolist() == [Health.FRESH, Health.FRESH, Health.FRESH,
+                                    Health.UNCERTAIN, Health.FRESH]  # fmt: skip
+    np.testing.assert_array_equal(tick.vel_ned[3], 0.0)  # when in doubt, it hovers
+    assert tick.active == 5  # still in the computation: the others keep clear of it
+    unaware = ControlLoop(sc.problem, sc.safety, frame, period_s=0.1, margin_m=0.2)
+    assert unaware.clearance(state) is None
+    assert unaware.classify(state).tolist() == [Health.FRESH] * 5

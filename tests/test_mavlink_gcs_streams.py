@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.commands import CommandSender
@@ -86,3 +87,65 @@ def test_rate_meter_and_link_report() -> None:
     assert report.rate_out_hz == 20.0
     assert report.loss_pct == 10.0
     assert abs(report.age_s - 0.6) < 1e-9
+
+
+ATT, IMU, HB = (
+    MAV.MAVLINK_MSG_ID_ATTITUDE,
+    MAV.MAVLINK_MSG_ID_HIGHRES_IMU,
+    MAV.MAVLINK_MSG_ID_HEARTBEAT,
+)
+
+
+def intervals(sender: CommandSender, now: float) -> list[tuple[int, float]]:
+    """(message id, interval µs) of the SET_MESSAGE_INTERVALs sent now, each ACKed at once."""
+    out = []
+    while True:
+        sent = sender.poll(now)
+        if not sent:
+            return out
+        for _, msg in sent:
+            out.append((int(msg.param1), msg.param2))
+            sender.on_ack(ack(msg.command, MAV.MAV_RESULT_ACCEPTED), (1, 1), now)
+
+
+def test_what_arrives_unasked_is_still_asked_for_at_its_rate() -> None:
+    """PX4's onboard link sends GLOBAL_POSITION_INT at 50 Hz before anyone asks."""
+    req, sender, seen = setup()
+    seen[GPI] = seen[SYS] = 0.0
+    req.poll(0.0, lambda m: seen.get(m, -math.inf), sender, {GPI: 100, SYS: 10})
+    assert intervals(sender, 0.0) == [(GPI, 100_000.0), (SYS, 500_000.0)]
+
+
+def test_a_wanted_message_much_faster_than_asked_is_asked_again() -> None:
+    req, sender, seen = setup()
+    counts = {GPI: 0, SYS: 0}
+
+    def poll(now: float) -> list[tuple[int, float]]:
+        seen[GPI] = seen[SYS] = now
+        req.poll(now, lambda m: seen.get(m, -math.inf), sender, counts)
+        return intervals(sender, now)
+
+    poll(0.0)
+    counts.update({GPI: 100, SYS: 4})  # 50 Hz and 2 Hz over the next 2 s
+    assert poll(2.0) == []  # the first window: measured, not yet old enough to retry
+    counts.update({GPI: 200, SYS: 8})
+    assert poll(4.0) == [(GPI, 100_000.0)]  # still 50 Hz against 10 asked: again
+    assert req.rates[GPI] == pytest.approx(50.0)
+
+
+def test_unused_fast_streams_are_asked_to_stop_a_few_times_the_link_s_own_never() -> None:
+    req, sender, seen = setup()
+    counts = {GPI: 0, ATT: 0, IMU: 0, HB: 0}
+    stops = []
+    for k in range(8):
+        now = 2.0 * k
+        seen[GPI] = seen[SYS] = now
+        req.poll(now, lambda m: seen.get(m, -math.inf), sender, counts)
+        stops += [m for m, interval in intervals(sender, now) if interval == -1.0]
+        # the vehicle ignores the requests: 100 Hz ATTITUDE, 1 Hz HIGHRES_IMU, heartbeats
+        counts[ATT] += 200
+        counts[IMU] += 2
+        counts[HB] += 2
+        counts[GPI] += 20
+    assert stops == [ATT] * 3  # STOP_ATTEMPTS, retry_s apart; 1 Hz is below UNUSED_HZ
+    assert req.stopped == [ATT]

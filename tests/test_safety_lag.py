@@ -1,10 +1,11 @@
 """The filter in closed loop with a lagging vehicle: sim_vehicle's dynamics, telemetry a tick old.
 
 The filter's barrier assumes ẋ = u. The emulator's ArduCopter follows u with a first-order lag
-(τ = 0.7 s) under acceleration limits, and the ground station sees positions up to one control
-period old. Near the barrier the gap beyond d_safe then obeys τ·g'' + g' + a·g = 0 for a linear
-α(h) = a·h: it overshoots unless a·τ ≤ 1/4 (`groundstation.live.check_barrier_vs_lag`). These
-tests fly vehicles straight at each other and check the distance on the dynamics' truth.
+(τ = 0.7 s), its PX4 with 0.6 s, under their acceleration limits (as each autopilot's default
+parameters set them), and the ground station sees positions up to one control period old.
+Near the barrier the gap beyond d_safe then obeys τ·g'' + g' + a·g = 0 for a linear α(h) = a·h:
+it overshoots unless a·τ ≤ 1/4 (`groundstation.live.check_barrier_vs_lag`). These tests fly
+vehicles straight at each other and check the distance on the dynamics' truth.
 """
 
 from __future__ import annotations
@@ -15,22 +16,35 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.autopilots import Autopilot
 from groundstation.configtable import ConfigError
 from groundstation.live import check_barrier_vs_lag, load_live
 from groundstation.safety import SafetyConfig, SafetyFilter
 from sim_vehicle.dynamics import AxisMode, Dynamics, Limits
+from sim_vehicle.flavours import FLAVOURS
+from sim_vehicle.params import ParamStore
 
 SCENARIO, MISSION, SAFETY = load_live(Path(__file__).resolve().parents[1] / "scenarios" /
                                       "paper-live.toml")  # fmt: skip
 SCALE = MISSION.scale
 PERIOD_S = 1.0 / MISSION.control_rate_hz
 PHYSICS_DT_S = 0.01
-# ArduCopter's defaults as the emulator reads them (WPNAV_SPEED 10 m/s, WPNAV_ACCEL 2.5 m/s², ...).
-ARDUCOPTER = Limits(speed_xy_m_s=10.0, speed_up_m_s=2.5, speed_down_m_s=1.5, accel_xy_m_s2=2.5,
-                    accel_z_m_s2=2.5, velocity_tau_xy_s=MISSION.velocity_lag_s)  # fmt: skip
 
 
-def closest_approach_m(alpha_gain: float, start_enu_m: np.ndarray, goal_enu_m: np.ndarray) -> float:
+def limits(flavour: str) -> Limits:
+    """The emulated autopilot's response with its default parameters (ArduCopter: WPNAV_SPEED
+    10 m/s, WPNAV_ACCEL 2.5 m/s², τ 0.7 s; PX4: MPC_XY_VEL_MAX 12 m/s, MPC_ACC_HOR 3 m/s²,
+    τ 0.6 s)."""
+    flav = FLAVOURS[flavour]()
+    return flav.tuning(ParamStore(flav.param_specs(), {})).limits
+
+
+def closest_approach_m(
+    alpha_gain: float,
+    start_enu_m: np.ndarray,
+    goal_enu_m: np.ndarray,
+    flavour: str = "ardupilot",
+) -> float:
     """Fly every vehicle towards its goal at full speed through the live filter (d_safe plus the
     mission's tracking margin); the smallest distance between any two, on the dynamics."""
     cfg = replace(SAFETY, alpha_gain=alpha_gain,
@@ -38,7 +52,7 @@ def closest_approach_m(alpha_gain: float, start_enu_m: np.ndarray, goal_enu_m: n
     flt = SafetyFilter(cfg, SCENARIO.problem.domain, period_s=PERIOD_S)
     dyn = Dynamics(PHYSICS_DT_S)
     for e, n, u in start_enu_m:
-        dyn.add_body(ARDUCOPTER, (n, e, -u))
+        dyn.add_body(limits(flavour), (n, e, -u))
     pairs = np.triu_indices(dyn.n, 1)
     seen_ned = dyn.pos_ned.copy()  # what the last telemetry said: a period old at each tick
     closest = np.inf
@@ -64,12 +78,24 @@ RING = np.stack([9.0 * np.cos(_ANGLES), 8.0 * np.sin(_ANGLES), np.full(5, 5.0)],
 ENCOUNTERS = {"head-on": (HEAD_ON, HEAD_ON[::-1]), "five through the centre": (RING, -RING)}
 
 
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
 @pytest.mark.parametrize("name", ENCOUNTERS)
-def test_shipped_gain_keeps_lagging_vehicles_outside_the_filter_distance(name: str) -> None:
+def test_shipped_gain_keeps_lagging_vehicles_outside_the_filter_distance(
+    name: str, flavour: str
+) -> None:
     keep_m = SAFETY.d_safe * SCALE + MISSION.tracking_margin_m
-    closest = closest_approach_m(SAFETY.alpha_gain, *ENCOUNTERS[name])
+    closest = closest_approach_m(SAFETY.alpha_gain, *ENCOUNTERS[name], flavour=flavour)
     # A tick of telemetry age costs at most millimetres once the loop is critically damped.
     assert closest >= keep_m - 0.01, closest
+
+
+def test_the_mission_lag_covers_each_autopilot_s_and_its_emulation() -> None:
+    """The gain is chosen for mission.velocity_lag_s (a·τ ≤ 1/4): it must be at least the lag of
+    every autopilot flown (the supervisor warns otherwise), and each emulated flavour's."""
+    for autopilot in Autopilot.registry.values():
+        assert autopilot.velocity_lag_s <= MISSION.velocity_lag_s
+        assert limits(autopilot.name).velocity_tau_xy_s == autopilot.velocity_lag_s
+        assert SAFETY.alpha_gain * autopilot.velocity_lag_s <= 0.25
 
 
 def test_a_stiffer_gain_overshoots_d_safe_and_is_refused() -> None:

@@ -122,16 +122,19 @@ def test_arducopter_start_up_sequence_and_refusals_follow_sitl() -> None:
     h.run(1.0)
     assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_FAILED
     assert any(t.startswith("PreArm:") for t in h.texts())
-    assert h.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED) == ACCEPTED
     h.run(5.0)  # past the pre-arm time (0.55 of the boot time), before the EKF uses GPS
     assert v.prearm_ok(h.now)
+    assert v.prearm_health(h.now)  # in STABILIZE (SITL: 18 s before the EKF used GPS)
     assert not v.position_ok()
-    assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-    takeoff = (0, 0, 0, 0, 0, 0, 2.0)
-    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, *takeoff) == MAV.MAV_RESULT_FAILED
+    # GUIDED is entered, but not armed in: it needs a position (SITL, 2026-12-16).
+    assert h.command(MAV.MAV_CMD_DO_SET_MODE, 1, GUIDED) == ACCEPTED
+    assert not v.prearm_health(h.now)
+    assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == MAV.MAV_RESULT_FAILED
+    assert h.texts()[-1] == "Arm: Need Position Estimate"
     h.run_until(lambda: "EKF3 IMU0 is using GPS" in h.texts(), 5.0)
     assert h.now == pytest.approx(10.0, abs=0.15)
-    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, *takeoff) == ACCEPTED
+    assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == ACCEPTED
 
 
 @pytest.mark.parametrize(

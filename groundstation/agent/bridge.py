@@ -118,7 +118,7 @@ class ServiceBridge:
             pos_enu = service.frame.enu_from_domain(snap.pos_domain)
             for sysid, pos in zip(ids, pos_enu, strict=True):
                 v = service.fleet.vehicles[sysid]
-                vn, ve, vd = (x / 100.0 for x in v.vel_ned_cm_s)
+                vn, ve, vd = v.vel_ned_m_s
                 seq = self._seq[sysid] = self._seq.get(sysid, 0) + 1
                 state = VehicleState(
                     sysid, self.boot_id, seq, self.stamps.unix_of(v.position_at),

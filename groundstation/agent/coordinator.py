@@ -133,11 +133,11 @@ class AgentCoordinator(StartPause):
                                f"{vehicle.autopilot}")  # fmt: skip
             return False
         takeoff_alt = self.config.takeoff_alt_m[self.robot]
-        flying = vehicle.armed and vehicle.rel_alt_m > AIRBORNE_ABOVE_M
+        flying = vehicle.armed and vehicle.height_m > AIRBORNE_ABOVE_M
         self.adopted = flying
         if flying:
             # Restarted over a flying vehicle: its takeoff counts as done where it is.
-            takeoff_alt = min(takeoff_alt, vehicle.rel_alt_m)
+            takeoff_alt = min(takeoff_alt, vehicle.height_m)
             self.started = True
             self.events.append(f"vehicle {vehicle.sysid} is flying: adopting it")
         self.lifecycle = VehicleLifecycle(

@@ -297,7 +297,7 @@ class Agent:
                 keys.state_key(self.mission, self.sysid, cell)
             )
             self._publish_cell = cell
-        vn, ve, vd = (v / 100.0 for v in vehicle.vel_ned_cm_s)
+        vn, ve, vd = vehicle.vel_ned_m_s
         self._seq += 1
         state = VehicleState(
             sysid=self.sysid,
@@ -419,6 +419,8 @@ class Agent:
         self.table.events.clear()
         for route_event in self.network.router.drain_events():
             self._event(now, route_event.describe())
+        for text in self.fleet.drain_events():
+            self._event(now, text)
 
 
 def target_sysid(payload) -> int | None:

@@ -3,12 +3,14 @@
 Each flavour registers itself for its MAV_AUTOPILOT value; a vehicle gets its strategy from its
 first HEARTBEAT (:func:`autopilot_for`). The lifecycle in `groundstation.mission` never branches
 on the flavour: it asks the strategy for its launch steps, mode numbers, command parameters,
-stream set and health predicate.
+stream set and health predicate. Readiness is each autopilot's own reading of its pre-arm bit
+and estimator flags (`prearm_ok`, `estimator_ok`), then the same telemetry checks for all.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import ClassVar
@@ -19,6 +21,22 @@ from ..fleet import VehicleState
 
 MAV = mavlink2
 CommandSpec = tuple[int, tuple[float, ...]]  # (MAV_CMD, params)
+#: The global solution, kept for the readiness cross-check and the operator (Hz).
+GLOBAL_POSITION_HZ = 2.0
+#: GPS_GLOBAL_ORIGIN and HOME_POSITION: asked for as slow streams, so that they arrive (again)
+#: without a one-shot request that may come before they exist (Hz).
+PLACEMENT_HZ = 0.5
+#: Global and local solutions further apart than this (3-D, m) are a contradiction: not ready.
+#: PX4 SIH's global altitude jumps by 1.4 m, so the bound leaves room for that.
+AGREE_M = 3.0
+_PLACEMENT = (
+    ("LOCAL_POSITION_NED", MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    ("GLOBAL_POSITION_INT", MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+    ("GPS_GLOBAL_ORIGIN", MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
+    ("HOME_POSITION", MAV.MAVLINK_MSG_ID_HOME_POSITION),
+)
+_EARTH_M = 6_371_000.0
+_E7_RAD = 1e-7 * math.pi / 180.0
 
 
 class LaunchStep(enum.Enum):
@@ -42,6 +60,10 @@ class Autopilot(ABC):
     #: EKF_STATUS_REPORT or ESTIMATOR_STATUS, and what health says while it lacks a position.
     estimator_msg_id: ClassVar[int]
     estimator_problem: ClassVar[str]
+    #: The message carrying the position accuracy it reports (`VehicleState.sigma_m`).
+    accuracy_msg_id: ClassVar[int]
+    #: Time constant of its response to a velocity command (s), as measured on its SITL.
+    velocity_lag_s: ClassVar[float]
     registry: ClassVar[dict[int, type[Autopilot]]] = {}
 
     def __init_subclass__(cls, **kwargs) -> None:
@@ -77,25 +99,38 @@ class Autopilot(ABC):
     def takeoff_complete(self, state: VehicleState, alt_m: float) -> bool:
         """The takeoff toward ``alt_m`` has finished and the vehicle holds in the air."""
 
+    @abstractmethod
+    def prearm_ok(self, state: VehicleState) -> bool:
+        """SYS_STATUS says the pre-arm checks pass, in this autopilot's encoding."""
+
+    @abstractmethod
+    def estimator_ok(self, flags: int) -> bool:
+        """EKF_STATUS_REPORT / ESTIMATOR_STATUS flags say it has an absolute horizontal position.
+
+        Both messages use the same bit values (POS_HORIZ_ABS 16, CONST_POS_MODE 128)."""
+
     def health_problem(self, state: VehicleState) -> str | None:
         """None if the vehicle may be armed and flown; else what is still missing."""
-        if not prearm_ok(state):
+        if not self.prearm_ok(state):
             return "pre-arm checks failing (SYS_STATUS PREARM bit)"
-        if not estimator_has_position(state.estimator_flags):
+        if state.estimator_flags is None or not self.estimator_ok(state.estimator_flags):
             return self.estimator_problem
-        if not state.has_position:
-            return "no GLOBAL_POSITION_INT yet"
-        return None
+        return telemetry_problem(state)
 
     def stream_rates(self, position_hz: float) -> Mapping[int, float]:
         """Messages the ground station needs (message id -> rate, Hz)."""
-        return {
-            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: position_hz,
+        rates = {
+            MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: position_hz,
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: GLOBAL_POSITION_HZ,
+            MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: PLACEMENT_HZ,
+            MAV.MAVLINK_MSG_ID_HOME_POSITION: PLACEMENT_HZ,
             MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
             self.estimator_msg_id: 2.0,
             MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
             MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
         }
+        rates.setdefault(self.accuracy_msg_id, 1.0)
+        return rates
 
     @abstractmethod
     def stream_groups(self) -> Mapping[int, int]:
@@ -108,20 +143,27 @@ class Autopilot(ABC):
         return MAV.MAV_CMD_COMPONENT_ARM_DISARM, (0.0,)
 
 
-def prearm_ok(state: VehicleState) -> bool:
-    """SYS_STATUS reports the pre-arm check present, enabled and healthy."""
-    bit = MAV.MAV_SYS_STATUS_PREARM_CHECK
-    return bool(state.sensors_present & state.sensors_enabled & state.sensors_health & bit)
+def telemetry_problem(state: VehicleState) -> str | None:
+    """What the position telemetry still lacks, or where it contradicts itself (None: ready).
 
-
-def estimator_has_position(flags: int | None) -> bool:
-    """EKF_STATUS_REPORT / ESTIMATOR_STATUS: absolute horizontal position, not const-pos mode.
-
-    Both messages use the same bit values (POS_HORIZ_ABS 16, CONST_POS_MODE 128).
+    Both autopilots: the local solution (the position source, `fleet`), the origin and home that
+    place it, and a global solution that agrees with it within AGREE_M (their difference is
+    computed in the origin's tangent plane: metres over tens of metres, exact to micrometres).
     """
-    if flags is None:
-        return False
-    return bool(flags & MAV.EKF_POS_HORIZ_ABS) and not flags & MAV.EKF_CONST_POS_MODE
+    missing = [name for name, msg_id in _PLACEMENT if state.seen(msg_id) == -math.inf]
+    if missing or not state.has_position:
+        return f"no {', '.join(missing) or 'LOCAL_POSITION_NED'} yet"
+    assert state.origin_e7 is not None
+    lat0, lon0, alt0 = state.origin_e7
+    north = (state.lat_e7 - lat0) * _E7_RAD * _EARTH_M
+    east = (state.lon_e7 - lon0) * _E7_RAD * _EARTH_M * math.cos(lat0 * _E7_RAD)
+    down = -(state.alt_mm - alt0) / 1000.0
+    x, y, z = state.local_ned
+    apart = math.sqrt((north - x) ** 2 + (east - y) ** 2 + (down - z) ** 2)
+    if apart > AGREE_M:
+        return (f"GLOBAL_POSITION_INT and LOCAL_POSITION_NED disagree by {apart:.1f} m "
+                f"(more than {AGREE_M:g} m)")  # fmt: skip
+    return None
 
 
 def autopilot_for(autopilot_id: int) -> Autopilot | None:

@@ -30,6 +30,20 @@ class PX4(Autopilot):
     setpoint_timeout_param = "COM_OF_LOSS_T"  # default 1 s, then it leaves OFFBOARD
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
     estimator_problem = "estimator has no absolute horizontal position (ESTIMATOR_STATUS)"
+    # pos_horiz_accuracy, pos_vert_accuracy: EKF2's 1-sigma errors (get_ekf_lpos_accuracy).
+    accuracy_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    # SITL (SIH, 2026-12-16): stopping from 1 m/s, 0.2 s of dead time then τ ≈ 0.45 s.
+    velocity_lag_s = 0.6
+
+    def prearm_ok(self, state: VehicleState) -> bool:
+        # SYS_STATUS stream: the bit is set in health only, from the arming-check report for
+        # the current navigation state (can_arm_mode_flags); present and enabled stay 0.
+        return bool(state.sensors_health & MAV.MAV_SYS_STATUS_PREARM_CHECK)
+
+    def estimator_ok(self, flags: int) -> bool:
+        # EKF2 raises const_pos_mode also while the vehicle is at rest (vehicle_at_rest), so on
+        # the ground it is always set (real SITL: flags 0x3FF); only the absolute position counts.
+        return bool(flags & MAV.ESTIMATOR_POS_HORIZ_ABS)
 
     def mode_name(self, custom_mode: int) -> str:
         main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
@@ -66,7 +80,7 @@ class PX4(Autopilot):
         mode = state.custom_mode
         in_takeoff = (mode >> 16) & 0xFF == AUTO and (mode >> 24) & 0xFF == AUTO_TAKEOFF
         flying = state.landed_state == MAV.MAV_LANDED_STATE_IN_AIR
-        return state.armed and flying and not in_takeoff and state.rel_alt_m > 0.5
+        return state.armed and flying and not in_takeoff and state.height_m > 0.5
 
     def stream_groups(self) -> Mapping[int, int]:
         return {}  # PX4 has no REQUEST_DATA_STREAM

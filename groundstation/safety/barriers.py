@@ -1,6 +1,8 @@
 """The rows of the safety QP, each a barrier condition ḣ ≥ −α(h) for ẋ_i = u_i (paper Sec. IV).
 
-Pairs. h_ij = ‖d‖² − d_safe² with d = x_i − x_j (3-D), ḣ_ij = 2dᵀ(u_i − u_j). Every row is divided
+Pairs. h_ij = ‖d‖² − d_ij² with d = x_i − x_j (3-D), ḣ_ij = 2dᵀ(u_i − u_j), d_ij = d_safe, or
+d_safe + c_i + c_j when the robots carry clearances c (their position uncertainty: the barrier is
+on the positions as reported, so each robot's error is added to the distance). Every row is divided
 by 2‖d‖, so it reads nᵀ(u_i − u_j) ≥ −rate_ij with n = d/‖d‖ and rate_ij = α(h_ij)/(2‖d‖), a speed:
 eq. 12 as is, and eq. 13 as nᵀu_i ≥ −rate_ij/2 for each of the two robots (each takes half).
 Unit normals keep OSQP well scaled and make every row violation a speed.
@@ -156,16 +158,25 @@ class PairTerms:
 
 
 def pair_terms(
-    positions: np.ndarray, i: np.ndarray, j: np.ndarray, d_safe: float, alpha: ClassK, v: float
+    positions: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    d_safe: float,
+    alpha: ClassK,
+    v: float,
+    clearance: np.ndarray | None = None,
 ) -> PairTerms:
     """Barrier values and rows of the pairs (i, j); positions (N, 3).
 
-    The rate is clipped below at −4v: a pair already inside d_safe may ask for a separation no
-    input allows; clipping keeps it infeasible (so the slack of the fallback decides) but well
-    scaled.
+    clearance (N,): each robot's extra distance (its position uncertainty); pair (i, j) then
+    keeps d_safe + c_i + c_j instead of d_safe (None: 0 for all). The rate is clipped below at
+    −4v: a pair already inside its distance may ask for a separation no input allows; clipping
+    keeps it infeasible (so the slack of the fallback decides) but well scaled.
     """
     d = positions[i] - positions[j]
     dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+    if clearance is not None:
+        d_safe = d_safe + clearance[i] + clearance[j]
     h = dist * dist - d_safe * d_safe
     floor = COINCIDENT * d_safe
     apart = dist > floor

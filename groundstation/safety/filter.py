@@ -41,7 +41,14 @@ Per robot result:
   In centralized mode the rows couple robots, so an untrusted result makes every robot hover.
 min_barrier_i = min of h_ij over the pairs the filter considered (N_i, and in centralized mode
 also the robots within r*) and of h_ik over its obstacle neighbours (on the obstacle's margin
-D(τ), see `obstacles`); +inf when there are none ("alone").
+D(τ), see `obstacles`); +inf when there are none ("alone"). Each h is on the distance its row
+keeps: d_safe, plus c_i + c_j for robots given clearances.
+
+Clearance. The barriers act on positions as the vehicles report them, so a robot whose report
+may be off by c_i (its position uncertainty) is given clearance c_i: pair (i, j) keeps
+d_safe + c_i + c_j, robot i keeps d_safe + c_i from an obstacle (plus the obstacle's margin).
+The true distance then stays ≥ d_safe while each report is within its c of the truth. The
+filter is built for clearances up to `max_clearance`, which sizes its neighbour reach and r*.
 """
 
 from __future__ import annotations
@@ -145,17 +152,27 @@ class SafetyFilter:
     """Stateful barrier filter; `period_s` (the control period) caps α at h/period_s."""
 
     def __init__(
-        self, config: SafetyConfig, domain: Rect, *, period_s: float | None = None
+        self,
+        config: SafetyConfig,
+        domain: Rect,
+        *,
+        period_s: float | None = None,
+        max_clearance: float = 0.0,
     ) -> None:
+        """``max_clearance``: the largest per-robot clearance `filter` will be given (units);
+        the neighbour reach and r* are sized for pairs that keep d_safe + 2·max_clearance."""
         if period_s is not None and not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s must be positive, got {period_s}")
+        if not (math.isfinite(max_clearance) and max_clearance >= 0):
+            raise ValueError(f"max_clearance must be ≥ 0, got {max_clearance}")
         self.config = config
+        self.max_clearance = max_clearance
         self.fence = config.fence(domain)
         self.alpha = ClassK(config.alpha, config.alpha_gain, period_s)
         self.polygon = SpeedPolygon.inscribed(config.max_speed)
         self.v = speed_bound(config)
-        self.reach = safety_reach(config)
-        self.r_star = redundancy_radius(self.alpha, config.d_safe, self.v)
+        self.reach = safety_reach(config) + 2.0 * max_clearance
+        self.r_star = redundancy_radius(self.alpha, config.d_safe + 2.0 * max_clearance, self.v)
         self._counters = FilterCounters()
         self._fleet_qp: SlotQP | None = None
         self._robot_qp: SlotQP | None = None
@@ -173,21 +190,25 @@ class SafetyFilter:
         radii: np.ndarray,
         *,
         obstacles: Obstacles | None = None,
+        clearance: np.ndarray | None = None,
     ) -> FilterResult:
         """Filter every robot's nominal input.
 
         positions (N, 3) domain units; u_nominal (N, 3) units/s; radii (N,) sensing radii;
-        obstacles: vehicles to keep clear of that do not take our inputs (None: no obstacles).
+        obstacles: vehicles to keep clear of that do not take our inputs (None: no obstacles);
+        clearance (N,): each robot's extra distance in [0, max_clearance] (None: 0), so that
+        pair (i, j) keeps d_safe + c_i + c_j and obstacles d_safe + c_i plus their margin.
         """
         pos, u_nom, radii = _check(positions, u_nominal, radii)
+        extra = self._clearance(clearance, len(pos))
         n = len(pos)
         centralized = self.config.mode == "centralized"
         # Eq. 12 needs every pair closer than r*, which may reach beyond N_i.
         reach = max(self.reach, self.r_star) if centralized else self.reach
         i, j = neighbour_pairs(pos, radii, reach)
-        terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
+        terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v, extra)
         barrier = min_barrier(n, terms)
-        obstacle = self._obstacle_terms(pos, radii, obstacles, barrier)
+        obstacle = self._obstacle_terms(pos, radii, obstacles, barrier, extra)
         if n == 0:
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
         box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
@@ -199,20 +220,32 @@ class SafetyFilter:
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
         return self._decentralized(u_nom, rows, solo, box, barrier, candidates, fleet=True)
 
+    def _clearance(self, clearance: np.ndarray | None, n: int) -> np.ndarray | None:
+        if clearance is None:
+            return None
+        extra = np.asarray(clearance, dtype=float)
+        if extra.shape != (n,) or not np.all(np.isfinite(extra)):
+            raise ValueError(f"clearance must be finite with shape ({n},), got {extra.shape}")
+        if np.any(extra < 0) or np.any(extra > self.max_clearance):
+            raise ValueError(f"clearance must be in [0, {self.max_clearance:g}]")
+        return extra
+
     def _obstacle_terms(
         self,
         pos: np.ndarray,
         radii: np.ndarray,
         obstacles: Obstacles | None,
         barrier: np.ndarray,
+        clearance: np.ndarray | None,
     ) -> ObstacleTerms | None:
         """The robots' rows against `obstacles`; their h also lowers `barrier` (in place)."""
         if obstacles is None or not len(obstacles):
             return None
         c = self.config
+        extra = None if clearance is None else clearance[: len(pos)]
         terms = obstacle_terms(
             pos, radii, obstacles, d_safe=c.d_safe, accel=c.obstacle_accel,
-            horizon_s=c.horizon_s, alpha=self.alpha, v=self.v,
+            horizon_s=c.horizon_s, alpha=self.alpha, v=self.v, clearance=extra,
         )  # fmt: skip
         np.minimum.at(barrier, terms.ego, terms.h)
         return terms
@@ -235,12 +268,14 @@ class SafetyFilter:
         neighbour_radii: np.ndarray,
         *,
         obstacles: Obstacles | None = None,
+        clearance: np.ndarray | None = None,
     ) -> FilterResult:
         """Eq. 13 for one robot from its neighbours' states (any superset of N_i will do).
 
         position (3,), u_nominal (3,), radius: the robot's; neighbour_positions (K, 3) and
         neighbour_radii (K,): the others it knows of, which filter their inputs too; obstacles:
-        those that do not (any superset of the near ones). Returns a FilterResult of length 1.
+        those that do not (any superset of the near ones); clearance (1 + K,): the robot's own
+        then its neighbours' (None: 0), as in `filter`. Returns a FilterResult of length 1.
         Uses eq. 13 whatever the mode ("off": the limits alone, no collision rows).
         """
         nb = np.asarray(neighbour_positions, dtype=float).reshape(-1, 3)
@@ -256,9 +291,10 @@ class SafetyFilter:
         near = (planar2 < (radii[0] + radii[1:]) ** 2) | (np.sum(delta**2, axis=1) < self.reach**2)
         j = 1 + np.flatnonzero(near)
         i = np.zeros(len(j), dtype=np.intp)
-        terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v)
+        extra = self._clearance(clearance, len(pos))
+        terms = pair_terms(pos, i, j, self.config.d_safe, self.alpha, self.v, extra)
         barrier = np.array([terms.h.min() if len(j) else np.inf])
-        obstacle = self._obstacle_terms(pos[:1], radii[:1], obstacles, barrier)
+        obstacle = self._obstacle_terms(pos[:1], radii[:1], obstacles, barrier, extra)
         terms, obstacle = self._enforced(pos, terms, obstacle)
         box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)

@@ -8,9 +8,10 @@ whole condition. Its measured velocity v_k enters the row, and an acceleration b
 Model. Obstacle k was at p_k with velocity v_k when measured, τ_k ago; since then ‖ö_k‖ ≤ a. So
 it is within ½a(t − t_meas)² of the constant-velocity prediction ô_k(t) = p_k + v_k·(t − t_meas)
 (integrate the acceleration bound twice). Its barrier is on the prediction with that radius
-added: h_ik = ‖x_i − ô_k‖² − D(τ)², D(τ) = d_safe + ½aτ², and h_ik ≥ 0 means the true distance is
-at least d_safe. (For a stale obstacle, one whose measurement is old, the prediction moves on
-along its last velocity and the margin grows with τ²: conservatively, it may have gone anywhere
+added: h_ik = ‖x_i − ô_k‖² − D(τ)², D(τ) = d_safe + c_i + ½aτ² (c_i the robot's clearance, its
+position uncertainty, 0 by default), and h_ik ≥ 0 means the true distance is at least d_safe.
+(For a stale obstacle, one whose measurement is old, the prediction moves on along its last
+velocity and the margin grows with τ²: conservatively, it may have gone anywhere
 its acceleration allows.)
 
 Derivation (the filter's zero-order hold, period dt; dt = 0 without a period). Let d = x_i − ô_k
@@ -115,18 +116,22 @@ def obstacle_terms(
     horizon_s: float,
     alpha: ClassK,
     v: float,
+    clearance: np.ndarray | None = None,
 ) -> ObstacleTerms:
     """The rows of every (robot, obstacle) neighbour pair; see the module docstring.
 
     positions (N, 3) and radii (N,) of the robots; accel a (units/s²); v the robots' speed
-    bound. The period is `alpha.period_s` (None: continuous time). The bound is clipped above
-    at 4v (any bound above v is infeasible; the clip keeps the slack's QP well scaled).
+    bound; clearance (N,) each robot's extra distance (None: 0), added to d_safe in D(τ). The
+    period is `alpha.period_s` (None: continuous time). The bound is clipped above at 4v (any
+    bound above v is infeasible; the clip keeps the slack's QP well scaled).
     """
     dt = 0.0 if alpha.period_s is None else alpha.period_s
     tau = obstacles.age_s
     predicted = obstacles.positions + obstacles.velocities * tau[:, None]
     speed = np.linalg.norm(obstacles.velocities, axis=1)
-    reach = d_safe + 0.5 * accel * (tau + horizon_s) ** 2 + (v + speed) * horizon_s
+    extra = np.zeros(len(positions)) if clearance is None else clearance
+    widest = d_safe + float(extra.max(initial=0.0))
+    reach = widest + 0.5 * accel * (tau + horizon_s) ** 2 + (v + speed) * horizon_s
     # Robots × obstacles by brute force: K is the few vehicles we do not control.
     delta = positions[:, None, :] - predicted[None, :, :]
     planar2 = delta[..., 0] ** 2 + delta[..., 1] ** 2
@@ -143,8 +148,9 @@ def obstacle_terms(
     # Coincident (a fault): no direction to leave in; the robot climbs.
     normal = np.where(apart[:, None], d / safe_dist[:, None], np.array([0.0, 0.0, 1.0]))
     t = tau[k]
-    d0 = d_safe + 0.5 * accel * t * t
-    d1 = d_safe + 0.5 * accel * (t + dt) ** 2
+    base = d_safe + extra[ego]
+    d0 = base + 0.5 * accel * t * t
+    d1 = base + 0.5 * accel * (t + dt) ** 2
     h = dist * dist - d0 * d0
     rate = np.maximum(alpha(h) / (2.0 * safe_dist), -4.0 * v)
     along = np.einsum("ij,ij->i", normal, obstacles.velocities[k])

@@ -17,6 +17,7 @@ from sim_vehicle.flavours.base import (
     Flavour,
     ModeKind,
     ModeSpec,
+    SensorWords,
     SetpointLossAction,
     Tuning,
 )
@@ -81,9 +82,9 @@ class ArduPilotFlavour(Flavour):
         ModeSpec("ACRO", 1, ModeKind.MANUAL, _BASE),
         ModeSpec("ALT_HOLD", 2, ModeKind.MANUAL, _BASE, user_takeoff=True),
         ModeSpec("AUTO", 3, ModeKind.MISSION, _NAV, armable=False, needs_position=True),
-        # Observed in SITL: GUIDED can be entered and armed before the EKF uses GPS; only the
-        # takeoff is refused until then.
-        ModeSpec("GUIDED", 4, ModeKind.GUIDED, _NAV, user_takeoff=True),
+        # SITL (2026-12-16): GUIDED is entered before the EKF uses GPS, but arming in it is
+        # refused ("Arm: Need Position Estimate": AP_Arming_Copter::mandatory_gps_checks).
+        ModeSpec("GUIDED", 4, ModeKind.GUIDED, _NAV, arm_needs_position=True, user_takeoff=True),
         ModeSpec("LOITER", 5, ModeKind.HOLD, _NAV, needs_position=True, user_takeoff=True),
         ModeSpec("RTL", 6, ModeKind.RTL, _NAV, armable=False, needs_position=True),
         ModeSpec("LAND", 9, ModeKind.LAND, _BASE, armable=False),
@@ -136,7 +137,16 @@ class ArduPilotFlavour(Flavour):
     capabilities = COMMON_CAPABILITIES | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
     # 4.7.0, FIRMWARE_VERSION_TYPE_DEV (0).
     flight_sw_version = (4 << 24) | (7 << 16)
+    # SITL, ready on the ground; PREARM_CHECK is present and enabled whenever arming checks are
+    # on, healthy once they pass (GCS_MAVLINK::update_sensor_status_flags).
+    sensor_words = SensorWords(present=0x5371FC2F, enabled=0x52619C2F, health=0x57719C2F)
     estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
+    const_pos_at_rest = False
+    announces_home = True
+    # SITL: GPS_RAW_INT h_acc 300, v_acc 300 mm. Its EKF reports no accuracy in metres
+    # (EKF_STATUS_REPORT carries test ratios), so the estimator's is the receiver's.
+    gps_accuracy_m = (0.3, 0.3)
+    estimator_accuracy_m = (0.3, 0.3)
     estimator_flags = EstimatorFlags(
         attitude=MAV.EKF_ATTITUDE | MAV.EKF_VELOCITY_VERT | MAV.EKF_POS_VERT_ABS,
         horiz_abs=MAV.EKF_VELOCITY_HORIZ

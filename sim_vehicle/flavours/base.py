@@ -47,6 +47,8 @@ class ModeSpec:
     armable: bool = True
     #: Arming (and entering it) needs an absolute position estimate.
     needs_position: bool = False
+    #: Entering it does not, but arming in it does (ArduCopter GUIDED: requires_GPS()).
+    arm_needs_position: bool = False
     #: ArduPilot: MAV_CMD_NAV_TAKEOFF is accepted in this mode.
     user_takeoff: bool = False
 
@@ -120,6 +122,16 @@ class Tuning:
 
 
 @dataclass(frozen=True)
+class SensorWords:
+    """SYS_STATUS onboard_control_sensors_* of a ready vehicle on the ground, as its SITL sends
+    them; the vehicle clears health bits for what is failing (GPS, estimator, pre-arm, battery)."""
+
+    present: int
+    enabled: int
+    health: int
+
+
+@dataclass(frozen=True)
 class EstimatorFlags:
     """One flavour's estimator flag bits for each generic condition."""
 
@@ -138,6 +150,8 @@ class EstimatorState:
     const_pos_mode: bool
     gps_glitch: bool
     pos_variance: float
+    #: 1-sigma (horizontal, vertical) accuracy of the estimate, metres (inf without one).
+    accuracy_m: tuple[float, float] = (float("inf"), float("inf"))
 
 
 #: Capabilities both autopilots report; each adds its PARAM_VALUE encoding.
@@ -186,8 +200,19 @@ class Flavour(ABC):
     gcs_failsafe_values: Mapping[FailsafeAction, int]
     capabilities: int
     flight_sw_version: int
+    sensor_words: SensorWords
     estimator_msg_id: int
     estimator_flags: EstimatorFlags
+    #: The estimator reports constant-position mode whenever the vehicle is at rest on the
+    #: ground, also with a position (PX4's EKF2: const_pos_mode includes vehicle_at_rest).
+    const_pos_at_rest: bool
+    #: HOME_POSITION and GPS_GLOBAL_ORIGIN are sent unasked when home is set, and HOME_POSITION
+    #: again at arming (ArduPilot's AP_AHRS::set_home); PX4 streams them (default_streams).
+    announces_home: bool
+    #: 1-sigma accuracies (m, horizontal and vertical) the vehicle reports with a good fix:
+    #: in GPS_RAW_INT h_acc, v_acc, and in ESTIMATOR_STATUS.
+    gps_accuracy_m: tuple[float, float]
+    estimator_accuracy_m: tuple[float, float]
     arm_refused_result: int
     #: What a failing arm-time check (run on an arm request, after the pre-arm checks, which
     #: keep passing) reports by default: the reason of :meth:`Swarm.refuse_arm`.

@@ -16,6 +16,7 @@ from sim_vehicle.flavours.base import (
     Flavour,
     ModeKind,
     ModeSpec,
+    SensorWords,
     SetpointLossAction,
     Tuning,
 )
@@ -132,20 +133,36 @@ class PX4Flavour(Flavour):
     takeoff_mode = "AUTO.TAKEOFF"
     after_takeoff_mode = "AUTO.LOITER"
     setpoints_on_ground = True
-    # MAVLINK_MODE_NORMAL defaults of PX4's mavlink module (Hz).
+    # The onboard (API/offboard) link a ground station uses in SITL (UDP 14540 + i): PX4's
+    # MAVLINK_MODE_ONBOARD defaults (mavlink_main.cpp) of the messages the emulator builds, Hz;
+    # GPS_RAW_INT follows each GPS fix (SITL: 8 Hz), MISSION_CURRENT comes from the mission
+    # service. ATTITUDE's 100 Hz is capped at the physics rate (50 Hz by default).
     default_streams = MappingProxyType(
         {
             MAV.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-            MAV.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-            MAV.MAVLINK_MSG_ID_ATTITUDE: 15.0,
+            MAV.MAVLINK_MSG_ID_TIMESYNC: 10.0,
+            MAV.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
+            MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+            MAV.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+            MAV.MAVLINK_MSG_ID_ALTITUDE: 10.0,
+            MAV.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10.0,
+            MAV.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+            MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+            MAV.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
             MAV.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
-            MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 0.5,
-            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
-            MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,
+            MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0,
+            MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+            MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
+            MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
+            MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0,
             MAV.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-            MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0,
-            MAV.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+            MAV.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+            MAV.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 10.0,
+            MAV.MAVLINK_MSG_ID_SCALED_PRESSURE: 1.0,
+            MAV.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 10.0,
+            MAV.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+            MAV.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+            MAV.MAVLINK_MSG_ID_VIBRATION: 0.5,
         }
     )
     data_stream_groups = MappingProxyType({})
@@ -165,9 +182,21 @@ class PX4Flavour(Flavour):
     capabilities = COMMON_CAPABILITIES | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
     # v1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL (255).
     flight_sw_version = (1 << 24) | (15 << 16) | 255
+    # SITL, ready on the ground: present 0x0300402f, enabled 0x0301402f, health 0x1320c83f.
+    sensor_words = SensorWords(present=0x0300402F, enabled=0x0301402F, health=0x1320C83F)
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
+    # SITL on the ground: 0x3FF, every bit up to PRED_POS_HORIZ_ABS, CONST_POS_MODE included.
+    const_pos_at_rest = True
+    announces_home = False
+    # SITL on the ground: GPS_RAW_INT h_acc 900, v_acc 1780 mm; ESTIMATOR_STATUS
+    # pos_horiz_accuracy 0.29 m, pos_vert_accuracy 0.06 m.
+    gps_accuracy_m = (0.9, 1.78)
+    estimator_accuracy_m = (0.29, 0.06)
     estimator_flags = EstimatorFlags(
-        attitude=MAV.ESTIMATOR_ATTITUDE | MAV.ESTIMATOR_VELOCITY_VERT | MAV.ESTIMATOR_POS_VERT_ABS,
+        attitude=MAV.ESTIMATOR_ATTITUDE
+        | MAV.ESTIMATOR_VELOCITY_VERT
+        | MAV.ESTIMATOR_POS_VERT_ABS
+        | MAV.ESTIMATOR_POS_VERT_AGL,
         horiz_abs=MAV.ESTIMATOR_VELOCITY_HORIZ
         | MAV.ESTIMATOR_POS_HORIZ_REL
         | MAV.ESTIMATOR_POS_HORIZ_ABS
@@ -221,7 +250,10 @@ class PX4Flavour(Flavour):
             speed_down_m_s=params["MPC_Z_VEL_MAX_DN"],
             accel_xy_m_s2=params["MPC_ACC_HOR"],
             accel_z_m_s2=params["MPC_ACC_UP_MAX"],
-            velocity_tau_xy_s=0.5,
+            # SITL (SIH, 2026-12-16): a stop from 1 m/s follows 0.2 s of dead time and then
+            # τ ≈ 0.45 s; one first-order lag of 0.6 s stands for both. (A 1 m/s step reached
+            # only 0.8 m/s in 3 s there, which this model does not reproduce.)
+            velocity_tau_xy_s=0.6,
         )
         return Tuning(
             limits=limits,
@@ -263,7 +295,7 @@ class PX4Flavour(Flavour):
         return param7 - home_amsl_m if math.isfinite(param7) else None
 
     def estimator_report(self, state: EstimatorState, time_usec: int) -> MAV.MAVLink_message:
-        accuracy_m = 0.5 if state.horiz_abs and not state.gps_glitch else 5.0
+        horizontal, vertical = state.accuracy_m
         return MAV.MAVLink_estimator_status_message(
             time_usec=time_usec,
             flags=self.estimator_flag_bits(state),
@@ -273,6 +305,6 @@ class PX4Flavour(Flavour):
             mag_ratio=0.05,
             hagl_ratio=0.0,
             tas_ratio=0.0,
-            pos_horiz_accuracy=accuracy_m,
-            pos_vert_accuracy=0.5,
+            pos_horiz_accuracy=horizontal,
+            pos_vert_accuracy=vertical,
         )

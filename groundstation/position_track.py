@@ -1,0 +1,109 @@
+"""Estimator-glitch detection for one position source of one vehicle, sans-I/O.
+
+A vehicle reports where it is (LOCAL_POSITION_NED, GLOBAL_POSITION_INT) and how fast it moves, in
+the same message. Between two samples T apart (the vehicle's own time_boot_ms), with velocities
+v₀ and v₁ measured at both ends and an acceleration bounded by a, it cannot be farther than a·T²/4
+from the trapezoid prediction x₀ + ½(v₀ + v₁)·T. (The error is ∫(v − v̄) over the interval; with
+|v̇| ≤ a it is largest when the vehicle accelerates for T/2 and decelerates for T/2: a·T²/4.) A
+sample beyond that, plus the noise the source is allowed, is an estimator glitch: it is dropped
+(it never reaches the fleet's position, so it never moves a barrier), counted and reported. PX4
+SITL with SIH showed why: its global altitude jumped between two levels 1.1-1.4 m apart every few
+tenths of a second while its local solution moved by millimetres.
+
+Samples are checked against the last accepted one, so the bound widens the longer none is
+accepted. A source that keeps jumping back and forth keeps being filtered: its good samples stay
+within the bound. A glitch that lasts leaves the vehicle without accepted positions, so the
+control loop's staleness rules hold it at zero velocity (after stale_after_s), then take it out of
+the computation (lost_after_s); once the widened bound takes the new level in (an estimator reset
+that stays, ≈ √(4·(jump − floor)/a) later) or after MAX_GAP_S, it is accepted and reported.
+"""
+
+from __future__ import annotations
+
+import math
+
+#: Noise a source may show on top of the kinematic bound (m): an EKF's output moves by
+#: millimetres between samples, a GPS fix by decimetres.
+STEP_FLOOR_M = 0.5
+#: Bound on a multicopter's acceleration (m/s²): ArduCopter's WPNAV_ACCEL and PX4's
+#: MPC_ACC_HOR are 2.5 and 3 m/s² by default; a step is metres in a tenth of a second.
+ACCEL_BOUND_M_S2 = 5.0
+#: After this long without an accepted sample (vehicle time) the next one is accepted as is.
+MAX_GAP_S = 5.0
+#: An episode of glitches ends at the first accepted sample this long after the last glitch.
+EPISODE_GAP_S = 5.0
+
+Vec3 = tuple[float, float, float]
+
+
+class PositionTrack:
+    """Accepts the samples of one source that agree with its last accepted sample.
+
+    Positions are in a Cartesian frame of the source's own (metres, any axes; velocities in the
+    same axes, m/s); times are the vehicle's, in seconds. ``name`` labels the reports.
+    """
+
+    def __init__(self, name: str, *, floor_m: float = STEP_FLOOR_M) -> None:
+        self.name = name
+        self.floor_m = floor_m
+        self.glitches = 0
+        #: What an operator should read: when an episode of glitches starts and ends.
+        self.reports: list[str] = []
+        self._pos: Vec3 | None = None
+        self._vel: Vec3 = (0.0, 0.0, 0.0)
+        self._t = -math.inf
+        self._episode_start: float | None = None
+        self._episode_count = 0
+        self._last_glitch_t = -math.inf
+
+    @property
+    def glitching(self) -> bool:
+        """An episode of glitches is under way."""
+        return self._episode_start is not None
+
+    def check(self, t_s: float, pos: Vec3, vel: Vec3) -> bool:
+        """Feed one sample; True if it is accepted (the caller stores it), False: a glitch."""
+        gap = t_s - self._t
+        if self._pos is None or not 0.0 <= gap <= MAX_GAP_S:
+            # The first sample, a reboot (time went back) or a long silence: nothing to check.
+            self._accept(t_s, pos, vel, gap)
+            return True
+        step = _deviation(self._pos, self._vel, pos, vel, gap)
+        allowed = self.floor_m + 0.25 * ACCEL_BOUND_M_S2 * gap * gap
+        if step <= allowed:
+            self._accept(t_s, pos, vel, gap)
+            return True
+        self.glitches += 1
+        self._episode_count += 1
+        self._last_glitch_t = t_s
+        if self._episode_start is None:
+            self._episode_start = t_s
+            self.reports.append(
+                f"{self.name} jumped {step:.2f} m where {allowed:.2f} m was possible "
+                "(estimator glitch): ignored"
+            )
+        return False
+
+    def _accept(self, t_s: float, pos: Vec3, vel: Vec3, gap: float) -> None:
+        self._pos, self._vel, self._t = pos, vel, t_s
+        start = self._episode_start
+        if start is None:
+            return
+        if gap > MAX_GAP_S:
+            why = f"accepted after {gap:.1f} s without a consistent sample"
+        elif t_s - self._last_glitch_t >= EPISODE_GAP_S:
+            why = "consistent again"
+        else:
+            return
+        span = self._last_glitch_t - start
+        self.reports.append(f"{self.name} {why}: {self._episode_count} glitch(es) in {span:.1f} s")
+        self._episode_start, self._episode_count = None, 0
+
+
+def _deviation(p0: Vec3, v0: Vec3, p1: Vec3, v1: Vec3, dt: float) -> float:
+    """Distance of p1 from the trapezoid prediction from p0 over dt."""
+    h = 0.5 * dt
+    dx = p1[0] - p0[0] - h * (v0[0] + v1[0])
+    dy = p1[1] - p0[1] - h * (v0[1] + v1[1])
+    dz = p1[2] - p0[2] - h * (v0[2] + v1[2])
+    return math.sqrt(dx * dx + dy * dy + dz * dz)

@@ -1,0 +1,87 @@
+"""Estimator-glitch detection: the bound a·T²/4 is tight, and nothing physical trips it."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from groundstation.position_track import ACCEL_BOUND_M_S2, MAX_GAP_S, PositionTrack
+
+A = ACCEL_BOUND_M_S2
+
+
+def bang_bang(T: float) -> float:
+    """From rest to rest over T at ±A (accelerate T/2, decelerate T/2): the distance covered,
+    the trapezoid prediction's largest error (it predicts no motion)."""
+    half = 0.5 * T
+    return 2 * (0.5 * A * half * half)
+
+
+def test_the_bound_is_the_largest_error_of_the_trapezoid_prediction() -> None:
+    T = 0.8
+    distance = bang_bang(T)
+    assert distance == 0.25 * A * T * T  # a·T²/4
+    at_bound = PositionTrack("x", floor_m=0.0)
+    at_bound.check(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert at_bound.check(T, (distance, 0.0, 0.0), (0.0, 0.0, 0.0))
+    beyond = PositionTrack("x", floor_m=0.0)
+    beyond.check(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not beyond.check(T, (distance + 0.01, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert beyond.glitches == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rate_hz=st.sampled_from([5.0, 10.0, 30.0, 50.0]),
+)
+def test_no_flight_within_the_acceleration_bound_is_ever_a_glitch(seed: int, rate_hz: float):
+    """Random 3-D accelerations |a| ≤ A held for random spells, integrated exactly, sampled at
+    the source's rate with random late or lost samples: every sample is accepted (floor 0)."""
+    rng = np.random.default_rng(seed)
+    track = PositionTrack("x", floor_m=0.0)
+    t, pos, vel = 0.0, np.zeros(3), rng.uniform(-3, 3, 3)
+    next_sample = 0.0
+    for _ in range(400):
+        accel = rng.normal(size=3)
+        accel *= rng.uniform(0, A) / np.linalg.norm(accel)
+        spell = rng.uniform(0.01, 0.5)
+        end = t + spell
+        while next_sample <= end:
+            dt = next_sample - t
+            p = pos + vel * dt + 0.5 * accel * dt * dt
+            v = vel + accel * dt
+            assert track.check(next_sample, tuple(p), tuple(v)), (seed, next_sample)
+            next_sample += (1.0 / rate_hz) * (3.0 if rng.random() < 0.1 else 1.0)
+        pos, vel, t = pos + vel * spell + 0.5 * accel * spell**2, vel + accel * spell, end
+    assert track.glitches == 0
+
+
+def test_a_toggling_level_keeps_being_filtered_and_ends_in_one_report_each_way() -> None:
+    """PX4 SIH's global altitude: two levels 1.3 m apart, each held 0.1-0.5 s, at 10 Hz."""
+    rng = np.random.default_rng(4)
+    track = PositionTrack("GLOBAL_POSITION_INT")
+    high, switch_at, accepted_high = False, 0.3, 0
+    for k in range(300):
+        t = 0.1 * k
+        if t >= switch_at:
+            high, switch_at = not high, t + rng.uniform(0.1, 0.5)
+        z = -10.0 - (1.3 if high else 0.0)
+        accepted_high += track.check(t, (0.0, 0.0, z), (0.0, 0.0, 0.0)) and high
+    assert accepted_high == 0  # the other level never reached the fleet
+    assert track.glitches > 50
+    assert track.glitching
+    assert len(track.reports) == 1
+    for k in range(300, 360):  # then smooth for 6 s: the episode ends
+        track.check(0.1 * k, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    assert not track.glitching
+    assert track.reports[-1].startswith("GLOBAL_POSITION_INT consistent again")
+
+
+def test_a_reboot_or_a_long_silence_restarts_the_track() -> None:
+    track = PositionTrack("x")
+    track.check(100.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert track.check(1.0, (50.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # time went back: a reboot
+    assert track.check(1.0 + MAX_GAP_S + 0.1, (0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
+    assert track.glitches == 0
