@@ -363,6 +363,8 @@ class FleetSnapshot:
     domain units/s (None: not measured, zero). airborne: as last reported, armed and not landed
     (None: all airborne, the cautious reading); a vehicle on the ground is never an obstacle.
     sigma_m: the 1-sigma 3-D position uncertainty each reports, metres (None: NaN, unknown).
+    drift_domain: the apparent velocity its velocity reports do not explain (`position_track`),
+    domain units/s, and drift_spread_m_s how far that strays from its average, m/s (None: 0).
     """
 
     t: float
@@ -373,9 +375,15 @@ class FleetSnapshot:
     vel_domain: np.ndarray | None = None  # (N, 3) units/s
     airborne: np.ndarray | None = None  # (N,) bool
     sigma_m: np.ndarray | None = None  # (N,) m
+    drift_domain: np.ndarray | None = None  # (N, 3) units/s
+    drift_spread_m_s: np.ndarray | None = None  # (N,) m/s
 
     def __post_init__(self) -> None:
         n = len(self.sysids)
+        if self.drift_domain is None:
+            object.__setattr__(self, "drift_domain", np.zeros((n, 3)))
+        if self.drift_spread_m_s is None:
+            object.__setattr__(self, "drift_spread_m_s", np.zeros(n))
         if self.vel_domain is None:
             object.__setattr__(self, "vel_domain", np.zeros((n, 3)))
         if self.airborne is None:
@@ -461,9 +469,9 @@ class Fleet:
         raw = np.array(
             [(*(v.origin_en_m or unplaced), *v.local_ned,
               (v.home_local_ned or NAN3)[2], v.position_at, v.last_rx, *v.local_vel_ned,
-              v.sigma_m) for v in vs],
+              v.sigma_m, *v.local_track.drift, v.local_track.drift_spread) for v in vs],
             dtype=float,
-        ).reshape(n, 12)  # fmt: skip
+        ).reshape(n, 16)  # fmt: skip
         east = raw[:, 0] + raw[:, 3]  # origin east + local y (east)
         north = raw[:, 1] + raw[:, 2]  # origin north + local x (north)
         up = raw[:, 5] - raw[:, 4]  # height above home: home z − z (NED)
@@ -480,4 +488,6 @@ class Fleet:
             vel_domain=self.frame.domain_from_vel_ned(raw[:, 8:11]),
             airborne=np.array([v.armed and v.landed_state != on_ground for v in vs], dtype=bool),
             sigma_m=raw[:, 11],
+            drift_domain=self.frame.domain_from_vel_ned(raw[:, 12:15]),
+            drift_spread_m_s=raw[:, 15],
         )

@@ -20,10 +20,18 @@ mission's ``obstacle_timeout_s``, or sooner once its margin would exceed the dom
 (it could then be anywhere in it, and the row would only push every robot at the fence).
 A vehicle on the ground (disarmed, or landed) is not an obstacle.
 Position uncertainty: each vehicle in the computation gets a clearance c_i = max(error_floor_m,
-σ_i), σ_i its reported 1-sigma 3-D uncertainty (max_error_m when it reports none), capped at
-max_error_m; the filter keeps pair (i, j) at d_safe + margin_m + c_i + c_j. For independent,
-roughly isotropic errors the separation's error along the pair's line has a standard deviation
-of √((σ_i² + σ_j²)/3), so c_i + c_j is about 2.4 of those for equal σ.
+σ_i) + DRIFT_SIGMAS·s_i/a, capped at max_error_m. σ_i is its reported 1-sigma 3-D uncertainty
+(max_error_m when it reports none): for independent, roughly isotropic errors the separation's
+error along the pair's line has a standard deviation of √((σ_i² + σ_j²)/3), so σ_i + σ_j is
+about 2.4 of those for equal σ. s_i is the spread of its drift (`position_track`: how far the
+motion its positions show strays from what its velocity reports explain, after compensation)
+and a the barrier gain: a linear barrier held against an uncommanded approach at speed δ gives
+way by about δ/a before it holds. The filter keeps pair (i, j) at d_safe + margin_m + c_i + c_j.
+Drift: the apparent velocity a vehicle's velocity reports do not explain (PX4 SITL: 0.25 m/s
+typical) is what it moves by beyond its command, since the autopilot flies its velocity estimate
+to the setpoint. Dead reckoning and obstacle predictions use the velocity plus the drift, and the
+drift is subtracted from what is sent (bounded by the speed limit), so that the vehicle moves by
+the filtered u.
 Modes: HOLD (zero nominal velocity), STAGE (fly to the scenario's start positions), COVER (eq. 9).
 Vehicles marked ``descend`` instead sink straight down toward ``z_land`` (a managed descent before
 LAND: the optimum nests vehicles above each other closer than d_safe horizontally, so letting the
@@ -39,6 +47,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .coverage.engine import CoverageProblem, evaluate
 from .fleet import FleetSnapshot
@@ -49,6 +58,11 @@ from .safety import Obstacles, SafetyConfig, SafetyFilter
 STAGE_GAIN = 0.5
 #: A vehicle's z is floored here for the coverage evaluation (domain units; Assumption 1, z > 0).
 Z_EVAL_FLOOR = 1e-3
+#: How many drift spreads a clearance counts (see the module docstring). On the emulator with
+#: PX4 SITL's velocity errors (`--velocity-bias 0.25`), the closest pair on the truth was 2.29 m
+#: with no drift handling (d_safe 2.5 m), 3.00 m with compensation alone, 3.76 m with it and one
+#: spread, 4.35 m with two (H 0.5089, 0.5064, 0.5040; 0.5094 offline).
+DRIFT_SIGMAS = 1.0
 
 
 class Mode(enum.Enum):
@@ -76,9 +90,8 @@ class TickResult:
     pos_domain: np.ndarray  # (M, 3) NaN where lost
     H: float  # of the vehicles in the computation (nan if none)
     speed_max: float  # max ‖u‖ sent (after the filter) over the driven vehicles, units/s
-    min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over the filter's pairs (inf if none),
-    # and of the obstacles' barriers (on their margin, `safety.obstacles`); with clearances, a
-    # lower bound (each pair's h is on its own, larger distance)
+    min_barrier: float  # min of ‖x_i − x_j‖² − d_safe² over every pair in the computation, and
+    # of the obstacles' barriers on their margin (`safety.obstacles`); inf if none
     active: int  # vehicles in the computation
     obstacles: int  # vehicles passed to the filter as obstacles
     newest_rx: float  # arrival time of the newest position used (for latency)
@@ -118,8 +131,6 @@ class ControlLoop:
             filter_config, problem.domain, period_s=period_s,
             max_clearance=(max_error_m or 0.0) / frame.scale_m,
         )  # fmt: skip
-        # The filter's h is about the inflated distance; reported barriers are about d_safe.
-        self._h_offset = filter_config.d_safe**2 - safety.d_safe**2
         self.stale_after_s = stale_after_s
         self.lost_after_s = lost_after_s
         d = problem.domain
@@ -145,7 +156,9 @@ class ControlLoop:
         """(N,) each vehicle's clearance in domain units (see the module docstring)."""
         if self.max_error_m is None:
             return None
-        return clearance_m(snap.sigma_m, self.error_floor_m, self.max_error_m) / self.frame.scale_m
+        c = clearance_m(snap.sigma_m, snap.drift_spread_m_s, self.error_floor_m, self.max_error_m,
+                        self.safety.alpha_gain)  # fmt: skip
+        return c / self.frame.scale_m
 
     def obstacles(
         self, snap: FleetSnapshot, health: np.ndarray, others: FleetSnapshot | None
@@ -160,7 +173,7 @@ class ControlLoop:
             valid = np.all(np.isfinite(part.pos_domain), axis=1)
             keep = candidate & valid & part.airborne & (part.position_age_s <= self.forget_after_s)
             pos.append(part.pos_domain[keep])
-            vel.append(part.vel_domain[keep])
+            vel.append((part.vel_domain + part.drift_domain)[keep])
             age.append(part.position_age_s[keep])
         return Obstacles(np.concatenate(pos), np.concatenate(vel), np.concatenate(age))
 
@@ -172,24 +185,23 @@ class ControlLoop:
         descend: np.ndarray | None = None,
         z_land: float = 0.0,
         others: FleetSnapshot | None = None,
-        hold: np.ndarray | None = None,
     ) -> TickResult:
         """Setpoints for every vehicle of ``snap``.
 
         targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land;
-        others: the known vehicles that do not take our setpoints (obstacles when airborne);
-        hold (N,) bool: vehicles given zero nominal velocity whatever the mode.
+        others: the known vehicles that do not take our setpoints (obstacles when airborne).
         """
         n = len(snap.sysids)
         health = self.classify(snap)
         inside = health != Health.LOST
         fresh = health == Health.FRESH
         # Fresh vehicles are taken where they are now, x + v·age (dead reckoning with the velocity
-        # measured with the position, as the agent does for its neighbours): positions arrive up
-        # to a telemetry period apart, and later under load, and an old one biases the barrier
-        # by v·age. Stale ones are held, so their last position stands.
+        # measured with the position and its drift, as the agent does for its neighbours):
+        # positions arrive up to a telemetry period apart, and later under load, and an old one
+        # biases the barrier by v·age. Stale ones are held, so their last position stands.
         age = snap.position_age_s[:, None]
-        reckoned = snap.pos_domain + np.where(fresh[:, None], snap.vel_domain * age, 0.0)
+        moving = snap.vel_domain + snap.drift_domain
+        reckoned = snap.pos_domain + np.where(fresh[:, None], moving * age, 0.0)
         pos = reckoned[inside]
         pos_eval = pos.copy()
         pos_eval[:, 2] = np.maximum(pos_eval[:, 2], Z_EVAL_FLOOR)
@@ -207,8 +219,6 @@ class ControlLoop:
             sink = descend[inside]
             u_nom[sink] = 0.0
             u_nom[sink, 2] = STAGE_GAIN * (z_land - pos[sink, 2])
-        if hold is not None and hold.any():
-            u_nom[hold[inside]] = 0.0
         driven = fresh[inside]
         u_nom[~driven] = 0.0
         u = np.zeros((n, 3))
@@ -224,12 +234,10 @@ class ControlLoop:
             )
             u_in = np.where(driven[:, None], result.u_safe, 0.0)
             u[inside] = u_in
-            finite_h = result.min_barrier[np.isfinite(result.min_barrier)]
-            min_h = float(finite_h.min()) + self._h_offset if len(finite_h) else np.inf
+            min_h = min_barrier(pos, self.safety.d_safe, obstacles, self.safety.obstacle_accel)
         speed_max = float(np.max(np.linalg.norm(u[health == Health.FRESH], axis=1), initial=0.0))
-        vel = limit_vel_ned(
-            self.frame.vel_ned_from_domain(u), self.max_speed_m_s, self.max_climb_m_s
-        )
+        drift = np.where(fresh[:, None], snap.drift_domain, 0.0)
+        vel = command_vel_ned(u, drift, self.frame, self.safety)
         bad = ~np.all(np.isfinite(vel), axis=1)
         vel[bad] = 0.0
         u[bad] = 0.0
@@ -253,11 +261,51 @@ class ControlLoop:
         )
 
 
-def clearance_m(sigma_m: np.ndarray, floor_m: float, max_m: float) -> np.ndarray:
-    """(N,) clearances (m) for reported 1-sigma uncertainties: at least ``floor_m``, at most
-    ``max_m``, and ``max_m`` where a vehicle reports none (NaN)."""
+def command_vel_ned(
+    u_domain: np.ndarray, drift_domain: np.ndarray, frame: MissionFrame, safety: SafetyConfig
+) -> np.ndarray:
+    """(N, 3) NED m/s to send for the filtered velocities ``u_domain``: less each vehicle's
+    drift (itself bounded by the speed limits), within the speed and climb limits."""
+    drift = limit_domain(drift_domain, safety.max_speed, safety.max_climb)
+    vel = frame.vel_ned_from_domain(np.asarray(u_domain) - drift)
+    return limit_vel_ned(vel, safety.max_speed * frame.scale_m, safety.max_climb * frame.scale_m)
+
+
+def limit_domain(v: np.ndarray, max_speed: float, max_climb: float) -> np.ndarray:
+    """(N, 3) domain velocities with the horizontal speed and the climb rate clipped."""
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    horizontal = np.linalg.norm(v[:, :2], axis=1)
+    scale = np.where(horizontal > max_speed, max_speed / np.maximum(horizontal, 1e-12), 1.0)
+    return np.column_stack([v[:, :2] * scale[:, None], np.clip(v[:, 2], -max_climb, max_climb)])
+
+
+def min_barrier(pos: np.ndarray, d_safe: float, obstacles: Obstacles, accel: float) -> float:
+    """min of ‖x_i − x_j‖² − d_safe² over the pairs of ``pos`` (N, 3), and of ‖x_i − ô_k‖² −
+    D(τ_k)² over the robots and obstacles (ô the predicted position, D = d_safe + ½·a·τ², as
+    `safety.obstacles` keeps them); inf if there is nothing to compare. What the service saw,
+    whatever the filter's margins and clearances."""
+    out = np.inf
+    if len(pos) > 1:
+        nearest, _ = cKDTree(pos).query(pos, k=2)  # itself, then its nearest other
+        out = float(nearest[:, 1].min()) ** 2 - d_safe * d_safe
+    if len(obstacles) and len(pos):
+        tau = obstacles.age_s
+        predicted = obstacles.positions + obstacles.velocities * tau[:, None]
+        d2 = np.sum((pos[:, None, :] - predicted[None, :, :]) ** 2, axis=2)
+        margin = d_safe + 0.5 * accel * tau * tau
+        out = min(out, float((d2 - margin[None, :] ** 2).min()))
+    return out
+
+
+def clearance_m(
+    sigma_m: np.ndarray, spread_m_s: np.ndarray, floor_m: float, max_m: float, gain: float
+) -> np.ndarray:
+    """(N,) clearances (m): each reported 1-sigma uncertainty (``max_m`` where a vehicle reports
+    none, NaN) floored at ``floor_m``, plus DRIFT_SIGMAS drift spreads (m/s) over the barrier
+    gain (1/s), at most ``max_m``."""
     sigma = np.where(np.isnan(sigma_m), max_m, sigma_m)
-    return np.clip(sigma, floor_m, max_m)
+    drift = DRIFT_SIGMAS * np.asarray(spread_m_s, dtype=float) / gain
+    return np.minimum(np.maximum(sigma, floor_m) + drift, max_m)
 
 
 def limit_vel_ned(vel_ned: np.ndarray, max_speed_m_s: float, max_climb_m_s: float) -> np.ndarray:

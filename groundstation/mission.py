@@ -21,6 +21,7 @@ from protocols.mavlink.commands import Command, CommandSender, Outcome
 from protocols.mavlink.streams import StreamRequester
 
 from .autopilots import Autopilot, LaunchStep
+from .autopilots.base import PLACEMENT
 from .fleet import VehicleState
 
 MAV = mavlink2
@@ -89,8 +90,9 @@ class VehicleLifecycle:
         self.takeoff_alt_m = takeoff_alt_m
         self.timeouts = timeouts
         self.streams = StreamRequester(
-            self.target, autopilot.stream_rates(position_hz), autopilot.stream_groups()
-        )
+            self.target, autopilot.stream_rates(position_hz), autopilot.stream_groups(),
+            once=PLACEMENT,
+        )  # fmt: skip
         self.phase = Phase.WAIT_HEALTHY
         self.phase_since = now
         self.failure: str | None = None

@@ -28,7 +28,10 @@
     takeoff_timeout_s = 60.0       # refused takeoffs are retried until this deadline
     stage_timeout_s = 60.0
     converge_speed = 0.01          # converged: every filtered |u| below this (domain units/s) ...
-    converge_hold_s = 5.0          # ... for this long
+    converge_hold_s = 5.0          # ... for this long, or
+    converge_plateau_s = 30.0      # H (averaged over 5 s) has improved by less than
+    converge_h_tol = 0.001         # this fraction in this long (estimates that wander, as PX4
+                                   # SITL's, keep the speeds up at the optimum)
     max_coverage_s = 600.0         # then land anyway
     end = "land"                   # after convergence: "land", "rtl" or "hover" (wait for operator)
     [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config); `run`
@@ -79,6 +82,8 @@ class MissionConfig:
     stage_timeout_s: float
     converge_speed: float
     converge_hold_s: float
+    converge_plateau_s: float
+    converge_h_tol: float
     max_coverage_s: float
     end: str
     obstacle_timeout_s: float
@@ -179,6 +184,8 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         stage_timeout_s=table.number("stage_timeout_s", 60.0, gt=0.0),
         converge_speed=table.number("converge_speed", 0.01, gt=0.0),
         converge_hold_s=table.number("converge_hold_s", 5.0, ge=0.0),
+        converge_plateau_s=table.number("converge_plateau_s", 30.0, gt=0.0),
+        converge_h_tol=table.number("converge_h_tol", 0.001, ge=0.0),
         max_coverage_s=table.number("max_coverage_s", 600.0, gt=0.0),
         end=table.string("end", "land", choices=END_ACTIONS),
         obstacle_timeout_s=table.number("obstacle_timeout_s", 30.0, gt=0.0),

@@ -10,6 +10,16 @@ sample beyond that, plus the noise the source is allowed, is an estimator glitch
 SITL with SIH showed why: its global altitude jumped between two levels 1.1-1.4 m apart every few
 tenths of a second while its local solution moved by millimetres.
 
+Drift. The same comparison on consecutive accepted samples, divided by their interval, is the
+apparent velocity the velocity report does not explain: w = (x₁ − x₀)/T − ½(v₀ + v₁). PX4 SITL
+with SIH showed why it matters: its velocity estimate was off the true velocity by 0.25 m/s
+(median of 1 s means; 0.6 m/s at the 95th percentile) while its position estimate stayed within
+0.45 m of the truth, and PX4 flies its velocity estimate to the setpoint, so the vehicles moved
+by that much more than commanded. `drift` is an exponential average of w (time constant
+DRIFT_TAU_S), which the control loop subtracts from what it sends, and `drift_spread` is how far
+w strays from it (an exponential average of |w − drift| over SPREAD_TAU_S): what compensation
+leaves, which the safety filter turns into clearance.
+
 Samples are checked against the last accepted one, so the bound widens the longer none is
 accepted. A source that keeps jumping back and forth keeps being filtered: its good samples stay
 within the bound. A glitch that lasts leaves the vehicle without accepted positions, so the
@@ -32,6 +42,13 @@ ACCEL_BOUND_M_S2 = 5.0
 MAX_GAP_S = 5.0
 #: An episode of glitches ends at the first accepted sample this long after the last glitch.
 EPISODE_GAP_S = 5.0
+#: Time constants of the drift average and of its spread (vehicle time, s). On PX4 SITL's
+#: recorded flight, subtracting the 0.5 s average halved the velocity error at the 95th
+#: percentile (0.6 -> 0.35 m/s); longer averages left more (1 s: 0.41, 2 s: 0.48).
+DRIFT_TAU_S = 0.5
+SPREAD_TAU_S = 10.0
+#: Samples further apart than this (s) say nothing about drift.
+DRIFT_MAX_GAP_S = 1.0
 
 Vec3 = tuple[float, float, float]
 
@@ -55,6 +72,10 @@ class PositionTrack:
         self._episode_start: float | None = None
         self._episode_count = 0
         self._last_glitch_t = -math.inf
+        #: Apparent velocity the velocity reports do not explain (exponential average, m/s).
+        self.drift: Vec3 = (0.0, 0.0, 0.0)
+        #: How far that apparent velocity strays from `drift` (exponential average, m/s).
+        self.drift_spread = 0.0
 
     @property
     def glitching(self) -> bool:
@@ -66,11 +87,15 @@ class PositionTrack:
         gap = t_s - self._t
         if self._pos is None or not 0.0 <= gap <= MAX_GAP_S:
             # The first sample, a reboot (time went back) or a long silence: nothing to check.
+            self.drift, self.drift_spread = (0.0, 0.0, 0.0), 0.0
             self._accept(t_s, pos, vel, gap)
             return True
-        step = _deviation(self._pos, self._vel, pos, vel, gap)
+        dev = _deviation(self._pos, self._vel, pos, vel, gap)
+        step = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2])
         allowed = self.floor_m + 0.25 * ACCEL_BOUND_M_S2 * gap * gap
         if step <= allowed:
+            if 0.0 < gap <= DRIFT_MAX_GAP_S:
+                self._average_drift(dev, gap)
             self._accept(t_s, pos, vel, gap)
             return True
         self.glitches += 1
@@ -83,6 +108,14 @@ class PositionTrack:
                 "(estimator glitch): ignored"
             )
         return False
+
+    def _average_drift(self, dev: Vec3, gap: float) -> None:
+        w = (dev[0] / gap, dev[1] / gap, dev[2] / gap)
+        d = self.drift
+        off = math.sqrt((w[0] - d[0]) ** 2 + (w[1] - d[1]) ** 2 + (w[2] - d[2]) ** 2)
+        self.drift_spread += min(1.0, gap / SPREAD_TAU_S) * (off - self.drift_spread)
+        g = min(1.0, gap / DRIFT_TAU_S)
+        self.drift = (d[0] + g * (w[0] - d[0]), d[1] + g * (w[1] - d[1]), d[2] + g * (w[2] - d[2]))
 
     def _accept(self, t_s: float, pos: Vec3, vel: Vec3, gap: float) -> None:
         self._pos, self._vel, self._t = pos, vel, t_s
@@ -100,10 +133,8 @@ class PositionTrack:
         self._episode_start, self._episode_count = None, 0
 
 
-def _deviation(p0: Vec3, v0: Vec3, p1: Vec3, v1: Vec3, dt: float) -> float:
-    """Distance of p1 from the trapezoid prediction from p0 over dt."""
+def _deviation(p0: Vec3, v0: Vec3, p1: Vec3, v1: Vec3, dt: float) -> Vec3:
+    """p1 less the trapezoid prediction from p0 over dt."""
     h = 0.5 * dt
-    dx = p1[0] - p0[0] - h * (v0[0] + v1[0])
-    dy = p1[1] - p0[1] - h * (v0[1] + v1[1])
-    dz = p1[2] - p0[2] - h * (v0[2] + v1[2])
-    return math.sqrt(dx * dx + dy * dy + dz * dz)
+    return (p1[0] - p0[0] - h * (v0[0] + v1[0]), p1[1] - p0[1] - h * (v0[1] + v1[1]),
+            p1[2] - p0[2] - h * (v0[2] + v1[2]))  # fmt: skip

@@ -173,10 +173,7 @@ class MissionService:
         """Fly the mission; returns the supervisor (its phase tells how it ended)."""
         self.clock = MissionClock(self.options.speedup)
         now = self.clock.now()
-        self.supervisor = Supervisor(
-            self.config, self.scenario.positions, now, z_floor=self.safety.z_min,
-            d_safe=self.safety.d_safe,
-        )  # fmt: skip
+        self.supervisor = Supervisor(self.config, self.scenario.positions, now, self.safety)
         self.loop = ControlLoop(
             self.scenario.problem,
             self.safety,
@@ -297,8 +294,7 @@ class MissionService:
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
         descend = sup.descend_mask(snap.sysids)
-        hold = sup.hold_mask(snap.sysids)
-        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others, hold)
+        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), velocity_setpoint(int(sysid), vel, boot_ms))

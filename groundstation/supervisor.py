@@ -8,10 +8,12 @@ airborne lands). Pause holds every vehicle at zero velocity in any flying phase.
 Launch from shared ground. A vehicle's pad is where it stands when it launches. It launches only
 when no airborne or launching vehicle is within clearance (d_safe + tracking margin + both
 vehicles' position clearances, horizontally) of its pad, in system-id order, so that two vehicles
-on one pad are never airborne within d_safe of each other. While the swarm waits, an airborne
-vehicle that stands over a pending pad flies to its start position (staging) and the others
-hold. A launch that could never become clear is refused with a line that names the pair and the
-distance: stage = false (nowhere to go), or the blocker's start position is itself on the pad.
+on one pad are never airborne within d_safe of each other. With ``stage``, a vehicle flies to its
+start position as soon as it is airborne, which takes it off the pad before the next one climbs;
+the others launch as their pads clear. A launch that could never become clear is refused with a
+line that names the pair and the distance: stage = false (the blocker hovers where it took off),
+or the blocker's start position is itself on the pad; one still blocked after stage_timeout_s
+too.
 ``rtl`` is refused when two vehicles' pads are within clearance of each other (they would come
 home to one point); ``land`` brings them down where they are.
 
@@ -22,6 +24,8 @@ Operator commands (text, one per line): ``start``, ``pause``, ``resume``, ``land
 from __future__ import annotations
 
 import enum
+import math
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -34,6 +38,7 @@ from .fleet import Fleet, FleetSnapshot, VehicleState
 from .loop import Mode, TickResult, clearance_m
 from .mission import LifecycleTimeouts, Phase, VehicleLifecycle
 from .mission_config import MissionConfig
+from .safety import SafetyConfig
 
 #: Staging is complete when every vehicle is this close to its start (domain units).
 STAGE_TOLERANCE = 0.05
@@ -43,6 +48,11 @@ DESCENT_TOLERANCE = 0.03
 DESCENT_ABOVE_FLOOR = 0.05
 #: A managed descent that takes longer than this (mission s) ends with LAND where it is.
 DESCENT_TIMEOUT_S = 60.0
+#: H is averaged over this long (mission s) for the plateau test (`HPlateau`).
+H_AVERAGE_S = 5.0
+#: Staging ends once the farthest vehicle has come no closer than STAGE_TOLERANCE to its start
+#: in this long (mission s).
+STAGE_STALL_S = 10.0
 
 
 class SwarmPhase(enum.Enum):
@@ -55,6 +65,37 @@ class SwarmPhase(enum.Enum):
 
 
 FINISHED = frozenset({SwarmPhase.DONE, SwarmPhase.ABORTED})
+
+
+class HPlateau:
+    """Whether H has stopped improving: its mean over the last H_AVERAGE_S against its mean
+    over the H_AVERAGE_S that ended ``window_s`` earlier. Coverage is a gradient ascent, so H
+    rises until the optimum; estimates that wander (PX4 SITL's moved metres in 20 s) keep the
+    controller's speeds above any small threshold there, while H stays put."""
+
+    def __init__(self, window_s: float) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, float]] = deque()
+
+    def reset(self) -> None:
+        self._samples.clear()
+
+    def gain(self, now: float, H: float) -> float | None:
+        """Feed H at ``now``; the relative improvement over the window, None until one is full."""
+        samples = self._samples
+        if math.isfinite(H):
+            samples.append((now, H))
+        span = self.window_s + H_AVERAGE_S
+        while samples and samples[0][0] < now - span:
+            samples.popleft()
+        if not samples or samples[0][0] > now - span + 0.5 * H_AVERAGE_S:
+            return None  # not yet a full window of samples
+        old = [h for t, h in samples if t <= now - self.window_s]
+        new = [h for t, h in samples if t >= now - H_AVERAGE_S]
+        if not old or not new:
+            return None
+        before = sum(old) / len(old)
+        return (sum(new) / len(new) - before) / abs(before) if before else None
 
 
 class StartPause:
@@ -84,22 +125,16 @@ class Supervisor(StartPause):
     """Owns every vehicle's lifecycle and the swarm phase."""
 
     def __init__(
-        self,
-        config: MissionConfig,
-        start_positions: np.ndarray,
-        now: float,
-        z_floor: float,
-        d_safe: float,
+        self, config: MissionConfig, start_positions: np.ndarray, now: float, safety: SafetyConfig
     ) -> None:
-        """``z_floor``, ``d_safe``: the safety filter's altitude floor and distance (domain
-        units)."""
+        """``safety``: the filter's settings (its altitude floor, distance and gain)."""
         self.config = config
+        self.safety = safety
+        z_floor = safety.z_min
         #: Pads closer than this plus both vehicles' clearances conflict (domain units).
-        self.pad_base = d_safe + config.tracking_margin_m / config.scale
+        self.pad_base = safety.d_safe + config.tracking_margin_m / config.scale
         #: Where each launched vehicle stood when it launched (domain units).
         self.pads: dict[int, np.ndarray] = {}
-        #: Airborne vehicles flying off a pending pad while the swarm waits.
-        self.clearing: set[int] = set()
         self._blocked: dict[int, tuple[float, int]] = {}  # sysid -> (since, blocker)
         self.z_land = z_floor + DESCENT_ABOVE_FLOOR
         #: Vehicles in a managed descent before LAND (system id -> since when).
@@ -126,6 +161,8 @@ class Supervisor(StartPause):
         )
         self.ended = False
         self.converged_at: float | None = None
+        self._plateau = HPlateau(config.converge_plateau_s)
+        self._staging: deque[tuple[float, float]] = deque()  # (t, farthest from its start)
 
     # -- discovery ------------------------------------------------------------------------------
     def discovered(self, vehicle: VehicleState, link_index: int | None, now: float) -> None:
@@ -188,8 +225,7 @@ class Supervisor(StartPause):
         out: list[tuple[int, MAVLinkMessage]] = []
         launching = self.started and self.phase is SwarmPhase.WAITING
         snap = fleet.snapshot(now) if launching else None
-        self.clearing = set()
-        for sysid, life in self.lifecycles.items():
+        for sysid, life in sorted(self.lifecycles.items()):
             if link_lost(sysid):
                 if self.phase is SwarmPhase.ENDING and not life.done:
                     life.fail(now, "link lost while the mission ends")
@@ -249,7 +285,6 @@ class Supervisor(StartPause):
                 self._refuse(sysid, f"{words}, and its start position is {off * scale:.1f} m "
                              "from that pad", now)  # fmt: skip
                 return
-            self.clearing.add(blocker)
         if now - since > self.config.stage_timeout_s:
             self._refuse(sysid, f"{words} after {self.config.stage_timeout_s:g} s", now)
 
@@ -260,7 +295,9 @@ class Supervisor(StartPause):
     def _clearance(self, snap: FleetSnapshot) -> np.ndarray:
         """Each vehicle's position clearance (domain units), as the control loop counts it."""
         c = self.config
-        return clearance_m(snap.sigma_m, c.position_error_floor_m, c.max_position_error_m) / c.scale
+        gain = self.safety.alpha_gain
+        return clearance_m(snap.sigma_m, snap.drift_spread_m_s, c.position_error_floor_m,
+                           c.max_position_error_m, gain) / c.scale  # fmt: skip
 
     def _pad_conflict(self) -> str | None:
         """Two launched vehicles whose pads are within clearance (floor clearances) of each
@@ -338,23 +375,42 @@ class Supervisor(StartPause):
             if fresh.any() and np.all(err[fresh] < STAGE_TOLERANCE):
                 self.events.append("at the start positions: coverage begins")
                 self._enter(SwarmPhase.COVERING, now)
-            elif fresh.any() and self._settled(tick, now):
+            elif fresh.any() and self._staging_stalled(now, float(err[fresh].max())):
                 # Start positions closer than the filter keeps the vehicles (d_safe plus
-                # margins) cannot all be reached: as close as it allows will do.
+                # margins) cannot all be reached, and estimates that wander keep them from
+                # settling exactly: as close as they get will do.
                 worst = float(err[fresh].max()) * self.config.scale
                 self.events.append(f"staging settled up to {worst:.1f} m from the start "
-                                   "positions (as close as the safety filter allows): "
+                                   f"positions (no closer in {STAGE_STALL_S:g} s): "
                                    "coverage begins")  # fmt: skip
                 self._enter(SwarmPhase.COVERING, now)
         elif self.phase is SwarmPhase.COVERING:
             if tick.active != self._active_seen:
                 self._active_seen = tick.active
                 self._converged_since = None  # the team changed: it must settle again
-            if self._settled(tick, now):
-                self.events.append(f"converged: H = {tick.H:.6f} with {tick.active} vehicles")
+                self._plateau.reset()
+            settled = self._settled(tick, now)
+            gain = self._plateau.gain(now, tick.H)
+            flat = gain is not None and gain < self.config.converge_h_tol
+            if settled or flat:
+                how = "" if settled else (
+                    f" (H improved {100 * gain:+.3f} % in {self.config.converge_plateau_s:g} s)"
+                )  # fmt: skip
+                self.events.append(f"converged: H = {tick.H:.6f} with {tick.active} vehicles{how}")
                 self.converged_at = now
+                self._plateau.reset()
                 if self.config.end != "hover":
                     self._end(now, sender)
+
+    def _staging_stalled(self, now: float, worst: float) -> bool:
+        """The farthest vehicle's distance to its start has not shrunk by STAGE_TOLERANCE in
+        STAGE_STALL_S."""
+        history = self._staging
+        history.append((now, worst))
+        while len(history) > 1 and history[1][0] <= now - STAGE_STALL_S:
+            history.popleft()
+        then, before = history[0]
+        return now - then >= STAGE_STALL_S and before - worst < STAGE_TOLERANCE
 
     def _settled(self, tick: TickResult, now: float) -> bool:
         """Every filtered speed has stayed below converge_speed for converge_hold_s."""
@@ -377,17 +433,12 @@ class Supervisor(StartPause):
     def mode(self) -> Mode:
         if self.paused:
             return Mode.HOLD
-        if self.phase is SwarmPhase.WAITING and self.clearing:
-            return Mode.STAGE  # those over a pending pad fly off it (`hold_mask`: the others)
-        if self.phase not in (SwarmPhase.STAGING, SwarmPhase.COVERING):
-            return Mode.HOLD
-        return Mode.STAGE if self.phase is SwarmPhase.STAGING else Mode.COVER
-
-    def hold_mask(self, sysids: np.ndarray) -> np.ndarray | None:
-        """While the swarm waits, every vehicle that is not clearing a pad holds (None: none)."""
-        if self.phase is not SwarmPhase.WAITING:
-            return None
-        return np.array([int(s) not in self.clearing for s in sysids], dtype=bool)
+        if self.phase is SwarmPhase.COVERING:
+            return Mode.COVER
+        staging = self.phase is SwarmPhase.STAGING
+        # While the others launch, the airborne ones fly to their starts: off the pads.
+        waiting = self.phase is SwarmPhase.WAITING and self.config.stage
+        return Mode.STAGE if staging or waiting else Mode.HOLD
 
     def descend_mask(self, sysids: np.ndarray) -> np.ndarray:
         return np.array([int(s) in self.descending for s in sysids], dtype=bool)
@@ -460,6 +511,8 @@ class Supervisor(StartPause):
 
     def _enter(self, phase: SwarmPhase, now: float) -> None:
         self._converged_since = None
+        self._plateau.reset()
+        self._staging.clear()
         self.events.append(f"mission phase: {phase.value}")
         self.phase = phase
         self.phase_since = now

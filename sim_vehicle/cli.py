@@ -91,6 +91,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-hz", type=float, default=d.physics_hz)
     p.add_argument("--pos-noise", type=float, default=d.pos_noise_m, help="metres, 1 sigma")
     p.add_argument(
+        "--velocity-bias",
+        type=float,
+        default=d.velocity_bias_m_s,
+        metavar="M/S",
+        help="each axis of the velocity estimate is off by a slowly varying bias of this "
+        "standard deviation (vertical: half), so velocity commands are flown that far off, as "
+        "PX4 SITL's SIH did (0.25 reproduces it); positions stay true",
+    )
+    p.add_argument(
         "--alt-jitter",
         type=float,
         default=d.alt_jitter_m,
@@ -194,6 +203,7 @@ def config_from_args(args: argparse.Namespace) -> SwarmConfig:
         physics_hz=args.physics_hz,
         pos_noise_m=args.pos_noise,
         alt_jitter_m=args.alt_jitter,
+        velocity_bias_m_s=args.velocity_bias,
         faults=LinkFaults(
             loss=args.loss / 100.0, latency_s=args.latency / 1000.0, jitter_s=args.jitter / 1000.0
         ),

@@ -53,6 +53,10 @@ class SwarmConfig:
     #: and relative altitudes with it, as PX4 SITL's did; the local solution and the AMSL
     #: altitude stay smooth (`sensors.AltitudeJitter`).
     alt_jitter_m: float = 0.0
+    #: Each axis of the velocity estimate is off by a Gauss-Markov bias of this standard
+    #: deviation (m/s, vertical half; 0: off), so a vehicle following velocity commands flies
+    #: them that far off, as PX4 SITL's SIH did (`sensors.VelocityBias`).
+    velocity_bias_m_s: float = 0.0
     faults: LinkFaults = field(default_factory=LinkFaults)
     fault_events: tuple[FaultEvent, ...] = ()
     #: Sets the flavour's GCS-loss failsafe parameter; None keeps the autopilot default (off).
@@ -129,6 +133,7 @@ class SwarmConfig:
         check_number(self.physics_hz, "physics_hz", ge=10.0, le=400.0)
         check_number(self.pos_noise_m, "pos_noise_m", ge=0.0, le=100.0)
         check_number(self.alt_jitter_m, "alt_jitter_m", ge=0.0, le=100.0)
+        check_number(self.velocity_bias_m_s, "velocity_bias_m_s", ge=0.0, le=10.0)
         self.faults.validate("faults")
         for k, event in enumerate(self.fault_events):
             event.validate(f"fault_events[{k}]", self.count)

@@ -87,8 +87,13 @@ class Dynamics:
         self.accel_xy, self.accel_z = z1.copy(), z1.copy()
         self.tau_xy, self.tau_z = z1.copy(), z1.copy()
         self.gain_xy, self.gain_z = z1.copy(), z1.copy()
+        #: What the vehicle's velocity estimate is off by: an axis following a velocity command
+        #: flies command + bias, believing it flies the command (`sensors.VelocityBias`).
+        self.vel_bias = z3.copy()
+        #: The bias each axis flew with in the last step (0 where it followed a position).
+        self.applied_bias = z3.copy()
 
-    _VECTORS = ("pos_ned", "vel_ned", "accel_ned", "vel_sp", "pos_sp")
+    _VECTORS = ("pos_ned", "vel_ned", "accel_ned", "vel_sp", "pos_sp", "vel_bias", "applied_bias")
     _SCALARS = (
         "yaw", "yaw_rate", "yaw_sp", "yaw_rate_sp", "yaw_track", "thrust", "on_ground", "h_mode",
         "v_mode",
@@ -177,6 +182,14 @@ class Dynamics:
             speed_z = _sqrt_controller(np.abs(err_z), self.gain_z, 0.5 * self.accel_z)
             des[v_pos, 2] = (np.sign(err_z) * speed_z)[v_pos]
 
+        # A velocity-following axis flies its estimate to the command: off by the bias. A
+        # position-holding one closes the loop on the (good) position and is not.
+        bias = self.vel_bias.copy()
+        bias[h_pos, :2] = 0.0
+        bias[v_pos, 2] = 0.0
+        bias[self.on_ground] = 0.0
+        self.applied_bias = bias
+        des += bias
         h_speed = np.hypot(des[:, 0], des[:, 1])
         des[:, :2] *= np.minimum(1.0, self.speed_xy / np.maximum(h_speed, 1e-9))[:, None]
         des[:, 2] = np.clip(des[:, 2], -self.speed_up, self.speed_down)

@@ -21,7 +21,7 @@ from sim_vehicle.flavours import FLAVOURS
 from sim_vehicle.flavours.base import FailsafeAction
 from sim_vehicle.layout import home_positions
 from sim_vehicle.params import ParamStore
-from sim_vehicle.sensors import AltitudeJitter, PositionSensors
+from sim_vehicle.sensors import AltitudeJitter, PositionSensors, VelocityBias
 from sim_vehicle.snapshot import Snapshot, take_snapshot
 from sim_vehicle.vehicle import Vehicle
 
@@ -35,7 +35,7 @@ class Fleet:
         self.dyn = Dynamics(1.0 / config.physics_hz)
         self.time_s = 0.0
         seeds = np.random.SeedSequence(config.seed)
-        sensor_seed, uid_seed, self.fault_seed, jitter_seed = seeds.spawn(4)
+        sensor_seed, uid_seed, self.fault_seed, jitter_seed, bias_seed = seeds.spawn(5)
         self.sensors = PositionSensors(np.random.default_rng(sensor_seed))
         self.jitter = (
             AltitudeJitter(np.random.default_rng(jitter_seed), config.alt_jitter_m)
@@ -43,6 +43,11 @@ class Fleet:
             else None
         )
         self._home_up: np.ndarray | None = None
+        self.velocity_bias = (
+            VelocityBias(np.random.default_rng(bias_seed), config.velocity_bias_m_s)
+            if config.velocity_bias_m_s > 0
+            else None
+        )
         self._uid_high = int(uid_seed.generate_state(1)[0]) | 1
         self._origins = np.zeros((0, 3))
         self._reported: np.ndarray | None = None
@@ -71,6 +76,8 @@ class Fleet:
         self.sensors.add_body(self.config.pos_noise_m)
         if self.jitter is not None:
             self.jitter.add_body()
+        if self.velocity_bias is not None:
+            self.velocity_bias.add_body()
         self._origins = np.vstack([self._origins, home])
         v = Vehicle(
             index=index,
@@ -112,6 +119,8 @@ class Fleet:
 
     def step(self) -> list[tuple[Vehicle, list[MAVLinkMessage]]]:
         """Advance one physics step; return the messages each due vehicle sends."""
+        if self.velocity_bias is not None:
+            self.dyn.vel_bias = self.velocity_bias.sample(self.dyn.dt_s)
         self.dyn.step()
         self.time_s += self.dyn.dt_s
         self._reported = self.sensors.sample(self.dyn.pos_ned, self.dyn.dt_s)

@@ -88,3 +88,33 @@ class AltitudeJitter:
             self.high[due] = ~self.high[due]
             self._switch_at[due] = now_s + self._rng.uniform(*self.dwell_s, due.sum())
         return np.where(active & self.high, self.step_m, 0.0)
+
+
+class VelocityBias:
+    """What a velocity estimate is off by, as PX4 SITL's with SIH was: each axis a Gauss-Markov
+    process of standard deviation ``sigma_m_s`` (vertical: half of it) and correlation time
+    ``tau_s``. The body flies command + bias wherever it follows a velocity command, and reports
+    the velocity less the bias (`dynamics.Dynamics.vel_bias`); its reported position is true.
+
+    Calibration on SIH (2026-12-16, five vehicles, 1 s means of true minus estimated velocity):
+    horizontal 0.25 m/s median, 0.6 m/s at the 95th percentile, i.e. about 0.21 m/s per axis;
+    vertical about 0.1 m/s; averaging the apparent drift over 0.5 s and subtracting it left
+    0.35 m/s at the 95th percentile, a correlation time of a few seconds.
+    """
+
+    def __init__(self, rng: np.random.Generator, sigma_m_s: float, tau_s: float = 2.0) -> None:
+        self._rng = rng
+        self.sigma = np.array([sigma_m_s, sigma_m_s, 0.5 * sigma_m_s])
+        self.tau_s = tau_s
+        self.bias = np.zeros((0, 3))
+
+    def add_body(self) -> None:
+        start = self.sigma * self._rng.standard_normal(3)
+        self.bias = np.vstack([self.bias, start])
+
+    def sample(self, dt_s: float) -> np.ndarray:
+        """(N, 3) NED biases (m/s) after a step of ``dt_s``."""
+        keep = math.exp(-dt_s / self.tau_s)
+        noise = self._rng.standard_normal(self.bias.shape) * (self.sigma * math.sqrt(1 - keep**2))
+        self.bias = self.bias * keep + noise
+        return self.bias

@@ -57,7 +57,7 @@ def take_snapshot(
     )
     home_up = np.zeros(len(pos)) if home_up_m is None else home_up_m
     rel = -pos[:, 2] - home_up
-    vel = dyn.vel_ned
+    vel = dyn.vel_ned - dyn.applied_bias  # what the vehicle believes it flies
     yaw = dyn.yaw
     # Tilt that produces the commanded horizontal acceleration, in the body frame.
     c, s = np.cos(yaw), np.sin(yaw)

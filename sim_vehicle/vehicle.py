@@ -68,8 +68,6 @@ class Nav(enum.Enum):
 
 
 _FLYING = frozenset(Nav) - {Nav.GROUND, Nav.FALLING}
-#: What a ground station needs to place the local solution (HOME_POSITION, GPS_GLOBAL_ORIGIN).
-_PLACEMENT = (MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 _SETPOINT_NAVS = frozenset({Nav.HOLD, Nav.BRAKE, Nav.VELOCITY, Nav.POSITION})
 
 
@@ -223,7 +221,7 @@ class Vehicle:
             self._logic(now)
             self._next_logic = max(self._next_logic + LOGIC_PERIOD_S, now)
         out, self._outbox = self._outbox, []
-        due = self.streams.due(now)
+        due = [m for m in self.streams.due(now) if m not in self.flavour.on_change_only]
         if due:
             snap = self.snapshot()
             for msg_id in due:
@@ -433,8 +431,7 @@ class Vehicle:
             return self.flavour.arm_refused_result
         self.armed = True
         self._event(Event.ARMED)
-        if self.flavour.announces_home:
-            self._announce(now, (MAV.MAVLINK_MSG_ID_HOME_POSITION,))  # home is set at arming
+        self._announce(now, self.flavour.announced_at_arming)  # home is set again here
         self._set_nav(Nav.GROUND)
         self._schedule_disarm(now, self.tuning.disarm_preflight_s)
         if self.mode.kind is ModeKind.TAKEOFF:
@@ -587,8 +584,7 @@ class Vehicle:
         if not self.home_set and ekf_ready and self.gps is not GpsFault.NO_FIX:
             self.home_set = True
             self._event(Event.EKF_USING_GPS)
-            if self.flavour.announces_home:
-                self._announce(now, _PLACEMENT)
+            self._announce(now, self.flavour.announced_at_home)
         speed = math.hypot(*self.dyn.vel_ned[self.body])
         self.battery.update(
             dt, battery_model.current_draw_a(armed=self.armed, flying=self.flying, speed_m_s=speed)

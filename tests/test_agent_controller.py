@@ -34,10 +34,12 @@ def controller(live, **agent) -> AgentController:
     return AgentController(
         scenario.problem, safety, frame, AgentConfig(**agent), period_s=PERIOD,
         stale_after_s=mission.stale_after_s, margin_m=mission.tracking_margin_m,
+        max_error_m=mission.max_position_error_m,
     )  # fmt: skip
 
 
-def view(frame, pos_domain, *, age=None, phase=Phase.COVERING, vel_enu=None, first_id=2):
+def view(frame, pos_domain, *, age=None, phase=Phase.COVERING, vel_enu=None, first_id=2,
+         clearance_m=None):  # fmt: skip
     pos = np.asarray(pos_domain, dtype=float).reshape(-1, 3)
     n = len(pos)
     return NeighbourView(
@@ -47,6 +49,7 @@ def view(frame, pos_domain, *, age=None, phase=Phase.COVERING, vel_enu=None, fir
         age_s=np.zeros(n) if age is None else np.broadcast_to(np.asarray(age, float), (n,)).copy(),
         phase=np.full(n, int(phase)),
         flags=np.zeros(n, dtype=int),
+        clearance_m=None if clearance_m is None else np.asarray(clearance_m, dtype=float),
     )
 
 
@@ -66,19 +69,25 @@ def random_swarm(rng, n, problem):
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_each_agent_computes_the_central_ticks_row(live, seed):
     """Remark 1 and eq. 13: with its neighbours' states only, each vehicle's setpoint is the row
-    of the central control tick (same filter, same margin), to solver precision."""
+    of the central control tick (same filter, same margin, the same clearances from the
+    uncertainties they report), to solver precision."""
     scenario, mission, safety, frame = live
     rng = np.random.default_rng(seed)
     pos = random_swarm(rng, 8, scenario.problem)
     loop = ControlLoop(scenario.problem, safety, frame, period_s=PERIOD,
-                       margin_m=mission.tracking_margin_m)  # fmt: skip
-    snap = FleetSnapshot(0.0, np.arange(1, 9), pos, np.zeros(8), np.zeros(8))
+                       margin_m=mission.tracking_margin_m,
+                       error_floor_m=mission.position_error_floor_m,
+                       max_error_m=mission.max_position_error_m)  # fmt: skip
+    sigma = rng.uniform(0.0, 1.2, 8)
+    snap = FleetSnapshot(0.0, np.arange(1, 9), pos, np.zeros(8), np.zeros(8), sigma_m=sigma)
     central = loop.tick(snap, Mode.COVER)
+    clearance = loop.clearance(snap) * frame.scale_m  # what each publishes
     for i in range(8):
         agent = controller(live)
         others = np.delete(pos, i, axis=0)
-        nb = view(frame, others)
-        step = agent.step(pos[i], True, nb, Mode.COVER)
+        nb = view(frame, others, clearance_m=np.delete(clearance, i))
+        certain = sigma[i] <= mission.max_position_error_m  # else held, as the runtime does
+        step = agent.step(pos[i], certain, nb, Mode.COVER, clearance_m=clearance[i])
         np.testing.assert_allclose(step.u_domain, central.u_domain[i], atol=2e-6)
         np.testing.assert_allclose(step.vel_ned, central.vel_ned[i], atol=2e-5)
         # Only overlapping disks enter the coverage (the rest cannot change u_i).

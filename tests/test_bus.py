@@ -36,6 +36,7 @@ def sample_state(**changes) -> VehicleState:
         "pos_enu_m": (12.5, -3.25, 8.0),
         "vel_enu_mps": (0.5, -0.25, 0.125),
         "flags": Flag.SETTLED | Flag.ENDING,
+        "clearance_m": 0.375,
     }
     fields.update(changes)
     return VehicleState(**fields)
@@ -44,7 +45,7 @@ def sample_state(**changes) -> VehicleState:
 def test_state_round_trips_exactly():
     state = sample_state()
     data = state.encode()
-    assert len(data) == STATE_SIZE == 59
+    assert len(data) == STATE_SIZE == 63
     assert VehicleState.decode(data) == state
 
 
@@ -58,6 +59,8 @@ def test_state_round_trips_exactly():
         (sample_state().encode()[:3] + b"\x63" + sample_state().encode()[4:], "phase"),
         (sample_state().encode()[:4] + b"\x80" + sample_state().encode()[5:], "flags"),
         (sample_state(sysid=0).encode(), "system id"),
+        (sample_state(clearance_m=-0.5).encode(), "clearance"),
+        (sample_state(clearance_m=5000.0).encode(), "clearance"),
     ],
 )
 def test_malformed_states_are_refused(data, reason):

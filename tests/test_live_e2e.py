@@ -211,6 +211,72 @@ async def test_paper_mission_converges_safely_and_lands(
         assert {"GLOBAL_POSITION_INT", "SET_POSITION_TARGET_LOCAL_NED", "COMMAND_ACK"} <= kinds
 
 
+def relative_alt_jumps(run: Path) -> int:
+    """Steps of more than 1 m between consecutive GLOBAL_POSITION_INT.relative_alt samples of one
+    vehicle in the run's tlog (what the service used to take as z)."""
+    tlog = mavutil.mavlink_connection(str(run / "telemetry.tlog"))
+    last: dict[int, float] = {}
+    jumps = 0
+    while (msg := tlog.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        rel = msg.relative_alt / 1000.0
+        jumps += abs(rel - last.get(msg.get_srcSystem(), rel)) > 1.0
+        last[msg.get_srcSystem()] = rel
+    tlog.close()
+    return jumps
+
+
+async def test_px4_whose_home_altitude_jumps_in_flight_converges_safely_and_lands(
+    tmp_path: Path, optimum: float
+) -> None:
+    """PX4 SITL with SIH: relative_alt (and HOME_POSITION) jumped 1.1-1.9 m every few tenths of a
+    second in flight. Taken as z, that drove the vertical setpoints, staging never finished and a
+    pair came to 1.02 m against d_safe 2.5 m. The service flies the local solution."""
+    flight = await fly(
+        tmp_path, flavour="px4", swarm_changes={"alt_jitter_m": 1.3, "velocity_bias_m_s": 0.25}
+    )
+    service = flight.service
+    assert service.supervisor.phase is SwarmPhase.DONE, service.supervisor.status()
+    H, active = final_coverage(service)
+    assert active == 5
+    assert abs(H - optimum) <= 0.02 * optimum, (H, optimum)
+    assert flight.min_distance_m >= service.safety.d_safe * service.config.scale
+    assert_all_landed(flight)
+    assert relative_alt_jumps(tmp_path / "run") > 50  # the jumps were there
+    assert service.fleet.glitches == 0  # and not in the solutions it flies by
+    held = [e for _, e in service.events if "HOME_POSITION moved" in e]
+    assert len(held) == 5  # once a flight, each
+    # PX4's onboard link was asked for less: ~250 messages/s a vehicle unasked.
+    now = service.clock.now()
+    rates = [service.network.report(s, now).rate_in_hz for s in range(1, 6)]
+    log.info(
+        "closest pair %.3f m; telemetry in per vehicle after the requests: %s /s",
+        flight.min_distance_m,
+        rates,
+    )
+    assert all(rate < 40.0 for rate in rates)
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+async def test_five_vehicles_from_one_home_are_never_airborne_within_d_safe(
+    tmp_path: Path, flavour: str, optimum: float
+) -> None:
+    """Homes 0 m apart (SITL started with its defaults): they launch one at a time, each flying
+    off the pad before the next climbs; on the emulator's truth no two flying vehicles, from the
+    first centimetre of climb, ever come within d_safe."""
+    flight = await fly(tmp_path, flavour=flavour, swarm_changes={"spacing_m": 0.0})
+    service = flight.service
+    assert service.supervisor.phase is SwarmPhase.DONE, service.supervisor.status()
+    waits = [e for _, e in service.events if "waits to launch" in e]
+    assert len(waits) >= 4
+    d_safe_m = service.safety.d_safe * service.config.scale
+    assert flight.min_distance_m >= d_safe_m, flight.min_distance_m
+    H, active = final_coverage(service)
+    assert active == 5
+    assert abs(H - optimum) <= 0.02 * optimum, (H, optimum)
+    assert_all_landed(flight)
+    log.info("%s from one home: closest flying pair %.3f m", flavour, flight.min_distance_m)
+
+
 async def test_operator_commands_over_the_control_socket(tmp_path: Path) -> None:
     answers: list[str] = []
     held: list[float] = []

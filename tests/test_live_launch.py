@@ -7,7 +7,6 @@ armed, height), and the supervisor runs on them tick by tick with mission time p
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from test_live_loop import scenario
@@ -34,8 +33,7 @@ class Swarm:
         sc = scenario({"vehicles": ["tcp:127.0.0.1:1"] * 3, **mission})
         self.sc = sc
         self.fleet = Fleet(MissionFrame(*sc.mission.origin, sc.mission.scale))
-        self.sup = Supervisor(sc.mission, sc.positions, 0.0, z_floor=sc.safety.z_min,
-                              d_safe=sc.safety.d_safe)  # fmt: skip
+        self.sup = Supervisor(sc.mission, sc.positions, 0.0, sc.safety)  # fmt: skip
         self.sender = CommandSender(own_sysid=255)
         self.t = 0.0
         for sysid in (1, 2, 3):
@@ -83,9 +81,7 @@ def test_one_pad_launches_one_at_a_time_each_flying_off_first() -> None:
     s.tick(2)
     assert s.phase(1) is Phase.AIRBORNE
     assert s.phase(2) is Phase.READY  # vehicle 1 hovers over the pad: it must fly off first
-    assert s.sup.clearing == {1}
-    assert s.sup.mode() is Mode.STAGE  # towards its start position; the others hold
-    assert s.sup.hold_mask(np.array([1])).tolist() == [False]
+    assert s.sup.mode() is Mode.STAGE  # towards its start position, off the pad
     s.move(1, north_m=3.6)
     s.tick()
     assert s.phase(2) is Phase.READY  # 3.6 m: not yet clear
@@ -95,8 +91,7 @@ def test_one_pad_launches_one_at_a_time_each_flying_off_first() -> None:
     assert s.phase(3) is Phase.READY  # now vehicle 2 is on the pad
     s.fly(2)
     s.tick(2)
-    assert s.sup.clearing == {2}
-    assert s.sup.hold_mask(np.array([1, 2])).tolist() == [True, False]
+    assert s.phase(3) is Phase.READY
     s.move(2, north_m=-4.0)
     s.tick()
     assert s.phase(3) is Phase.LAUNCHING

@@ -14,7 +14,14 @@ from groundstation.configtable import ConfigError
 from groundstation.coverage.engine import evaluate
 from groundstation.fleet import FleetSnapshot
 from groundstation.frames import MissionFrame
-from groundstation.loop import ControlLoop, Health, Mode, vehicle_step
+from groundstation.loop import (
+    ControlLoop,
+    Health,
+    Mode,
+    TickResult,
+    limit_domain,
+    vehicle_step,
+)
 from groundstation.mission import Phase
 from groundstation.supervisor import Supervisor, SwarmPhase
 from protocols.mavlink.commands import CommandSender
@@ -36,6 +43,13 @@ def live():
     frame = MissionFrame(*sc.mission.origin, sc.mission.scale)
     loop = ControlLoop(sc.problem, sc.safety, frame, period_s=0.1, margin_m=0.2)
     return sc, frame, loop
+
+
+BLANK_TICK = TickResult(
+    t=0.0, sysids=np.arange(1, 6), vel_ned=np.zeros((5, 3)), u_domain=np.zeros((5, 3)),
+    health=np.zeros(5, dtype=int), pos_domain=np.zeros((5, 3)), H=0.0, speed_max=0.0,
+    min_barrier=np.inf, active=5, obstacles=0, newest_rx=0.0, nonfinite=0,
+)  # fmt: skip
 
 
 def snap(pos: np.ndarray, ages: list[float]) -> FleetSnapshot:
@@ -142,9 +156,7 @@ def test_vehicle_step_equals_the_fleet_tick_for_that_vehicle(live) -> None:
 def test_supervisor_operator_commands_and_managed_landing() -> None:
     sc = scenario({"autostart": False})
     sender = CommandSender(own_sysid=255)
-    sup = Supervisor(
-        sc.mission, sc.positions, 0.0, z_floor=sc.safety.z_min, d_safe=sc.safety.d_safe
-    )
+    sup = Supervisor(sc.mission, sc.positions, 0.0, sc.safety)
     assert not sup.started
     assert sup.command("start", 0.0, sender) == "ok: starting"
     assert sup.command("pause", 0.0, sender).startswith("ok")
@@ -277,6 +289,59 @@ def test_each_vehicle_s_reported_uncertainty_is_its_clearance_and_too_much_holds
                                     Health.UNCERTAIN, Health.FRESH]  # fmt: skip
     np.testing.assert_array_equal(tick.vel_ned[3], 0.0)  # when in doubt, it hovers
     assert tick.active == 5  # still in the computation: the others keep clear of it
+    # The reported barrier is about d_safe itself, whatever the clearances the filter keeps.
+    gaps = np.linalg.norm(pos[:, None] - pos[None], axis=2)[np.triu_indices(n, 1)]
+    assert tick.min_barrier == pytest.approx(gaps.min() ** 2 - sc.safety.d_safe**2)
     unaware = ControlLoop(sc.problem, sc.safety, frame, period_s=0.1, margin_m=0.2)
     assert unaware.clearance(state) is None
     assert unaware.classify(state).tolist() == [Health.FRESH] * 5
+
+
+def test_coverage_converges_on_a_plateau_of_h_when_speeds_stay_up() -> None:
+    """Estimates that wander (PX4 SITL's moved metres in 20 s) keep the filtered speeds above
+    converge_speed at the optimum; H stops improving, and that ends the coverage too."""
+    from groundstation.supervisor import HPlateau
+
+    sc = scenario()
+    sup = Supervisor(sc.mission, sc.positions, 0.0, sc.safety)  # fmt: skip
+    sup.phase = SwarmPhase.COVERING
+    rng = np.random.default_rng(2)
+    sender = CommandSender(own_sysid=255)
+    converged = None
+    for k in range(1200):  # 120 s at 10 Hz
+        t = 0.1 * k
+        H = 0.5 * (1.0 - np.exp(-t / 8.0)) + rng.normal(0.0, 0.001)  # rises, then noise
+        tick = dataclasses.replace(BLANK_TICK, t=t, H=H, speed_max=0.03)  # 30 cm/s: moving
+        sup.observe(tick, t, sender)
+        if sup.converged_at is not None:
+            converged = t
+            break
+    assert converged is not None
+    # The relative rise over 30 s, with the means taken 2.5 s before each end, is about
+    # e^(−(t − 32.5)/8)·(1 − e^(−30/8)): below 0.1 % once t > 32.5 + 8·ln(977) = 87.5 s.
+    assert 87.5 < converged < 92.0, converged
+    assert "H improved" in next(e for e in sup.events if e.startswith("converged"))
+    plateau = HPlateau(30.0)
+    assert plateau.gain(0.0, 1.0) is None  # needs a full window
+
+
+def test_drift_is_reckoned_with_and_taken_off_what_is_sent(live) -> None:
+    """A vehicle whose positions move 0.3 m/s east more than its velocity reports say (PX4 SITL:
+    the autopilot flies its velocity estimate to the setpoint) is reckoned where that puts it,
+    and is sent the filtered velocity less the drift, so that it moves by the filtered u."""
+    sc, frame, loop = live
+    pos = sc.positions.copy()
+    ages = np.full(5, 0.1)
+    drift = np.zeros((5, 3))
+    drift[1] = frame.domain_from_vel_ned(np.array([[0.0, 0.3, 0.0]]))[0]  # 0.3 m/s east
+    plain = FleetSnapshot(10.0, np.arange(1, 6), pos, ages, ages)
+    drifting = dataclasses.replace(plain, drift_domain=drift)
+    a, b = loop.tick(plain, Mode.COVER), loop.tick(drifting, Mode.COVER)
+    moved = dataclasses.replace(plain, pos_domain=pos + drift * ages[:, None],
+                                position_age_s=np.zeros(5))  # fmt: skip
+    c = loop.tick(moved, Mode.COVER)  # the same vehicle, seen where the drift has taken it
+    np.testing.assert_allclose(b.u_domain, c.u_domain, atol=1e-9)
+    sent = frame.domain_from_vel_ned(b.vel_ned)
+    limits = (sc.safety.max_speed, sc.safety.max_climb)
+    np.testing.assert_allclose(sent, limit_domain(b.u_domain - drift, *limits), atol=1e-9)
+    assert not np.allclose(a.vel_ned[1], b.vel_ned[1])

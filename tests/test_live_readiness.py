@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from vehicle_states import place
 
 from groundstation.autopilots import PX4, ArduPilot
+from groundstation.autopilots.base import PLACEMENT
 from groundstation.fleet import VehicleState
 
 MAV = mavlink2
@@ -80,5 +81,5 @@ def test_each_asks_for_what_it_reports_its_accuracy_in() -> None:
         rates = autopilot.stream_rates(10.0)
         assert rates[MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED] == 10.0  # the position source
         assert rates[MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT] < 10.0
-        placing = {MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN}
-        assert placing <= set(rates)
+        # Placement is requested once (MAV_CMD_REQUEST_MESSAGE): PX4 sends the origin on change.
+        assert not set(PLACEMENT) & set(rates)

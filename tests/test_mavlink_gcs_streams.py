@@ -149,3 +149,26 @@ def test_unused_fast_streams_are_asked_to_stop_a_few_times_the_link_s_own_never(
         counts[GPI] += 20
     assert stops == [ATT] * 3  # STOP_ATTEMPTS, retry_s apart; 1 Hz is below UNUSED_HZ
     assert req.stopped == [ATT]
+
+
+def test_what_is_sent_on_change_only_is_requested_until_it_arrives() -> None:
+    """PX4's GPS_GLOBAL_ORIGIN stream sends only when the origin moves (SITL: once, at link
+    start): MAV_CMD_REQUEST_MESSAGE, again every retry_s, until it has arrived."""
+    origin = MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+    req = StreamRequester((1, 1), {}, {}, once=(origin,), retry_s=3.0)
+    sender, seen = CommandSender(own_sysid=255), {}
+
+    def requests(now: float) -> list[tuple[int, int]]:
+        req.poll(now, lambda m: seen.get(m, -math.inf), sender)
+        sent = [(m.command, int(m.param1)) for _, m in sender.poll(now)]
+        for command, _ in sent:
+            sender.on_ack(ack(command, MAV.MAV_RESULT_ACCEPTED), (1, 1), now)
+        return sent
+
+    assert requests(0.0) == [(MAV.MAV_CMD_REQUEST_MESSAGE, origin)]
+    assert requests(1.0) == []
+    assert requests(3.0) == [(MAV.MAV_CMD_REQUEST_MESSAGE, origin)]
+    assert req.missing(3.0, lambda m: seen.get(m, -math.inf)) == [origin]
+    seen[origin] = 3.5
+    assert requests(6.5) == []
+    assert req.complete(7.0, lambda m: seen.get(m, -math.inf))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -85,3 +86,23 @@ def test_a_reboot_or_a_long_silence_restarts_the_track() -> None:
     assert track.check(1.0, (50.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # time went back: a reboot
     assert track.check(1.0 + MAX_GAP_S + 0.1, (0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
     assert track.glitches == 0
+
+
+def test_drift_is_the_motion_the_velocity_reports_do_not_explain() -> None:
+    """PX4 SITL with SIH: the velocity estimate was off by 0.25 m/s while positions were right.
+    A vehicle reporting zero velocity that moves 0.3 m/s east: drift (0, 0.3, 0), no spread; a
+    drift that changes every second adds spread."""
+    track = PositionTrack("x")
+    for k in range(50):  # 10 Hz, 5 s
+        assert track.check(0.1 * k, (0.0, 0.03 * k, -5.0), (0.0, 0.0, 0.0))
+    assert track.drift == pytest.approx((0.0, 0.3, 0.0), abs=1e-4)  # averaged over 0.5 s
+    assert track.drift_spread < 0.02  # the start-up transient, decaying
+    changing = PositionTrack("y")
+    rng = np.random.default_rng(1)
+    east = 0.0
+    for k in range(600):
+        speed = [0.3, -0.3][(k // 10) % 2] + rng.normal(0.0, 0.05)
+        east += 0.1 * speed
+        changing.check(0.1 * k, (0.0, east, -5.0), (0.0, 0.0, 0.0))
+    assert 0.1 < changing.drift_spread < 0.4
+    assert track.glitches == changing.glitches == 0

@@ -90,8 +90,7 @@ def test_px4_onboard_link_streams_its_defaults_until_asked_for_less() -> None:
     sitl = {"HIGHRES_IMU": 49.2, "ATTITUDE_QUATERNION": 49.2, "GLOBAL_POSITION_INT": 49.2,
             "LOCAL_POSITION_NED": 29.5, "ODOMETRY": 29.5, "ALTITUDE": 9.8, "VFR_HUD": 9.9,
             "TIMESYNC": 9.8, "SERVO_OUTPUT_RAW": 9.8, "GPS_RAW_INT": 7.9, "SYS_STATUS": 4.9,
-            "EXTENDED_SYS_STATE": 4.9, "ESTIMATOR_STATUS": 1.0, "HOME_POSITION": 0.5,
-            "GPS_GLOBAL_ORIGIN": 1.0}  # fmt: skip
+            "EXTENDED_SYS_STATE": 4.9, "ESTIMATOR_STATUS": 1.0, "HOME_POSITION": 0.5}  # fmt: skip
     for msg_type, hz in sitl.items():
         assert rate(h, msg_type, 4.0) == pytest.approx(hz, rel=0.1), msg_type
     assert rate(h, "ATTITUDE", 2.0) == pytest.approx(50.0, rel=0.05)
@@ -140,3 +139,48 @@ def test_homes_may_be_one_point() -> None:
     assert np.all(homes == homes[0])
     h = Harness(flavour="ardupilot", count=3, spacing_m=0.0)
     assert len({v.origin for v in h.fleet.vehicles}) == 1
+
+
+def test_px4_sends_its_origin_once_and_when_asked_never_as_a_stream() -> None:
+    """SITL: GPS_GLOBAL_ORIGIN once at link start (its stream sends on updates only), and on
+    MAV_CMD_REQUEST_MESSAGE; a ground station that waits for it as a stream waits for ever."""
+    h = Harness(flavour="px4", boot_time_s=1.0)
+    h.run(1.5)
+    assert len(h.sent("GPS_GLOBAL_ORIGIN")) == 1
+    origin = MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
+    assert h.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, origin, 500_000) == MAV.MAV_RESULT_ACCEPTED
+    h.run(3.0)
+    assert len(h.sent("GPS_GLOBAL_ORIGIN")) == 1
+    assert h.command(MAV.MAV_CMD_REQUEST_MESSAGE, origin) == MAV.MAV_RESULT_ACCEPTED
+    assert len(h.sent("GPS_GLOBAL_ORIGIN")) == 2
+
+
+def test_velocity_bias_moves_a_vehicle_its_velocity_reports_do_not_show() -> None:
+    """SIH: the 1 s means of true minus estimated horizontal velocity were 0.25 m/s (median) and
+    0.6 m/s (95th percentile) over five vehicles, while the position estimate stayed true."""
+    h = Harness(flavour="px4", velocity_bias_m_s=0.25, seed=5, count=3)
+    h.run(1.0)
+    for i in range(3):
+        h.fly_to(3.0, index=i)
+    # OFFBOARD, commanded to hover: any motion is the bias.
+    rows = []
+    for _ in range(1200):  # 120 s; setpoints at 10 Hz
+        for i in range(3):
+            h.velocity(0.0, 0.0, 0.0, index=i)
+        if h.v(0).mode.name != "OFFBOARD":
+            for i in range(3):
+                h.command(MAV.MAV_CMD_DO_SET_MODE, 1, 6, index=i)
+        h.run(0.1)
+        rows.append([(h.v(i).truth().pos_ned, h.sent("LOCAL_POSITION_NED", i)[-1])
+                     for i in range(3)])  # fmt: skip
+    errors = []
+    for i in range(3):
+        true = np.array([r[i][0] for r in rows])
+        local = np.array([(r[i][1].x, r[i][1].y, r[i][1].z) for r in rows])
+        reported_v = np.array([(r[i][1].vx, r[i][1].vy) for r in rows])
+        np.testing.assert_allclose(local, true, atol=0.1)  # positions stay true
+        for k in range(50, len(rows) - 10, 5):
+            moved = (true[k + 10, :2] - true[k, :2]) / 1.0
+            errors.append(np.hypot(*(moved - reported_v[k : k + 10].mean(axis=0))))
+    assert 0.15 < np.median(errors) < 0.35
+    assert 0.4 < np.percentile(errors, 95) < 0.8

@@ -116,14 +116,16 @@ class ServiceBridge:
         if ids:
             snap = service.fleet.snapshot(service.clock.now(), ids)
             pos_enu = service.frame.enu_from_domain(snap.pos_domain)
-            for sysid, pos in zip(ids, pos_enu, strict=True):
+            clearance = service.loop.clearance(snap) * service.frame.scale_m
+            for sysid, pos, c in zip(ids, pos_enu, clearance.tolist(), strict=True):
                 v = service.fleet.vehicles[sysid]
-                vn, ve, vd = v.vel_ned_m_s
+                vn, ve, vd = (a + w for a, w in zip(v.vel_ned_m_s, v.local_track.drift,
+                                                    strict=True))  # fmt: skip
                 seq = self._seq[sysid] = self._seq.get(sysid, 0) + 1
                 state = VehicleState(
                     sysid, self.boot_id, seq, self.stamps.unix_of(v.position_at),
                     vehicle_phase(service, sysid), (float(pos[0]), float(pos[1]), float(pos[2])),
-                    (ve, vn, -vd), flags,
+                    (ve, vn, -vd), flags, c,
                 )  # fmt: skip
                 self._publisher(session, sysid, pos).put(state.encode())
                 self.published += 1

@@ -23,8 +23,11 @@ Neighbours (from `NeighbourTable.view`), by the age a of their state:
   holds off rather than flying into where the neighbour was (or is coming down).
 Every neighbour not on the ground is an obstacle; the filter's own neighbour rule (overlapping
 disks, or closer than its safety reach) picks the rows.
-Own state: if its own position is stale, the vehicle is held at zero velocity (never driven from
-stale data), as in the central loop.
+Position uncertainty: each vehicle publishes its clearance (`loop.clearance_m` of the position
+uncertainty its autopilot reports), and the filter keeps this vehicle and a neighbour at d_safe
+plus the margin plus both clearances, as the central loop does.
+Own state: if its own position is stale, or more uncertain than the mission's maximum, the
+vehicle is held at zero velocity (never driven from stale data), as in the central loop.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ import numpy as np
 
 from ..coverage.engine import CoverageProblem, evaluate
 from ..frames import MissionFrame
-from ..loop import STAGE_GAIN, Z_EVAL_FLOOR, Mode, limit_vel_ned
+from ..loop import STAGE_GAIN, Z_EVAL_FLOOR, Mode, command_vel_ned
 from ..safety import FilterStatus, SafetyConfig, SafetyFilter
 from ..safety.barriers import speed_bound
 from .config import AgentConfig
@@ -73,18 +76,23 @@ class AgentController:
         period_s: float,
         stale_after_s: float,
         margin_m: float = 0.0,
+        max_error_m: float = 0.0,
     ) -> None:
-        """``margin_m``: kept beyond d_safe, as the central loop's tracking margin."""
+        """``margin_m``: kept beyond d_safe, as the central loop's tracking margin;
+        ``max_error_m``: the largest clearance counted (metres; the mission's maximum position
+        uncertainty)."""
         self.problem = problem
         self.frame = frame
         filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
-        self.filter = SafetyFilter(filter_config, problem.domain, period_s=period_s)
+        self.max_clearance = max_error_m / frame.scale_m
+        self.filter = SafetyFilter(
+            filter_config, problem.domain, period_s=period_s, max_clearance=self.max_clearance
+        )
         self.stale_after_s = stale_after_s
         self.v = speed_bound(safety)
         self.travel_s = agent.ghost_travel_s
         self.min_gap = _MIN_GAP * safety.d_safe
-        self.max_speed_m_s = safety.max_speed * frame.scale_m
-        self.max_climb_m_s = safety.max_climb * frame.scale_m
+        self.safety = safety
         self.nonfinite_total = 0
 
     def margin(self, age_s: np.ndarray) -> np.ndarray:
@@ -100,8 +108,12 @@ class AgentController:
         target: np.ndarray | None = None,
         descend: bool = False,
         z_land: float = 0.0,
+        clearance_m: float = 0.0,
+        drift_domain: np.ndarray | None = None,
     ) -> AgentStep:
-        """This vehicle's setpoint. position (3,) domain units; target (3,) for STAGE."""
+        """This vehicle's setpoint. position (3,) domain units; target (3,) for STAGE;
+        clearance_m: its own clearance (as it publishes it); drift_domain (3,): the motion its
+        velocity reports do not explain (`loop.command_vel_ned` subtracts it)."""
         own = np.asarray(position, dtype=float).reshape(3)
         own_eval = own.copy()
         own_eval[2] = max(own_eval[2], Z_EVAL_FLOOR)
@@ -144,10 +156,14 @@ class AgentController:
         margin = np.where(ghost, self.margin(age[obstacle]), 0.0)
         gap = np.maximum(dist - margin, self.min_gap)
         shifted = own - direction * gap[:, None]
-        result = self.filter.filter_robot(own_eval, u_nom, radius, shifted, nb_r[obstacle])
+        clearance = np.concatenate([[clearance_m], neighbours.clearance_m[obstacle]])
+        clearance = np.minimum(clearance / self.frame.scale_m, self.max_clearance)
+        result = self.filter.filter_robot(
+            own_eval, u_nom, radius, shifted, nb_r[obstacle], clearance=clearance
+        )
         u = result.u_safe[0] if own_fresh else np.zeros(3)
-        vel = limit_vel_ned(self.frame.vel_ned_from_domain(u), self.max_speed_m_s,
-                            self.max_climb_m_s)[0]  # fmt: skip
+        drift = np.zeros(3) if drift_domain is None or not own_fresh else drift_domain
+        vel = command_vel_ned(u[None], np.reshape(drift, (1, 3)), self.frame, self.safety)[0]
         bad = not np.all(np.isfinite(vel))
         if bad:
             vel, u = np.zeros(3), np.zeros(3)

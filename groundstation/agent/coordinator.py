@@ -141,8 +141,9 @@ class AgentCoordinator(StartPause):
             self.started = True
             self.events.append(f"vehicle {vehicle.sysid} is flying: adopting it")
         self.lifecycle = VehicleLifecycle(
-            vehicle.sysid, autopilot, takeoff_alt, self.config.control_rate_hz, now, self.timeouts
-        )
+            vehicle.sysid, autopilot, takeoff_alt, self.config.control_rate_hz, now, self.timeouts,
+            max_error_m=self.config.max_position_error_m,
+        )  # fmt: skip
         self.events.append(f"vehicle {vehicle.sysid} ({autopilot.name}) is robot {self.robot}")
         return True
 

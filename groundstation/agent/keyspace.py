@@ -4,8 +4,9 @@ How far away another vehicle can matter to an agent, and the cell size that foll
 
 Another vehicle j matters to vehicle i if their disks overlap (coverage, Remark 1: planar
 distance < r_i + r_j ≤ 2·z_max·tan θ) or if the safety filter may give it a row: closer than the
-filter's safety reach d_safe' + 2·v·horizon_s (d_safe' includes the tracking margin) plus the
-largest ghost margin v·ghost_travel_s. Both are bounded by the scenario, so one length, the
+filter's safety reach d_safe' + 2·v·horizon_s (d_safe' includes the tracking margin and both
+vehicles' largest clearances, 2·max_position_error_m) plus the largest ghost margin
+v·ghost_travel_s. Both are bounded by the scenario, so one length, the
 `reach`, bounds every neighbour's planar distance; with a margin for one control period of
 motion of both vehicles (a state is at most that old when the subscriptions are updated), it is
 the default cell side: then every neighbour is in the 3 × 3 cells around an agent's own.
@@ -28,8 +29,8 @@ def neighbour_reach(scenario: Scenario, mission: MissionConfig, safety: SafetyCo
     """The largest planar distance (domain units) at which a vehicle can be a neighbour."""
     v = speed_bound(safety)
     disks = 2.0 * safety.z_max * scenario.problem.tan_theta
-    tracking = mission.tracking_margin_m / mission.scale
-    filter_reach = safety_reach(safety) + tracking + v * mission.agent.ghost_travel_s
+    extra = (mission.tracking_margin_m + 2.0 * mission.max_position_error_m) / mission.scale
+    filter_reach = safety_reach(safety) + extra + v * mission.agent.ghost_travel_s
     return float(max(disks, filter_reach))
 
 

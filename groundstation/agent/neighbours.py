@@ -85,6 +85,11 @@ class NeighbourView:
     age_s: np.ndarray  # (N,)
     phase: np.ndarray  # (N,) Phase values
     flags: np.ndarray  # (N,) Flag values
+    clearance_m: np.ndarray | None = None  # (N,) each one's position clearance (None: 0)
+
+    def __post_init__(self) -> None:
+        if self.clearance_m is None:
+            object.__setattr__(self, "clearance_m", np.zeros(len(self.sysids)))
 
     def __len__(self) -> int:
         return len(self.sysids)
@@ -174,6 +179,7 @@ class NeighbourTable:
             age_s=np.array([max(0.0, now - n.seen_at) for n in ns]),
             phase=np.array([int(n.state.phase) for n in ns], dtype=int),
             flags=np.array([int(n.state.flags) for n in ns], dtype=int),
+            clearance_m=np.array([n.state.clearance_m for n in ns], dtype=float),
         )
 
 

@@ -50,6 +50,7 @@ from sim_vehicle.faults import Direction, LinkFaults, LinkShaper
 from ..config import Scenario
 from ..fleet import VehicleState as FleetVehicle
 from ..frames import MissionFrame
+from ..loop import clearance_m
 from ..mission import Phase as LifePhase
 from ..mission_config import MissionConfig
 from ..network import Network
@@ -155,6 +156,7 @@ class Agent:
             period_s=cfg.period_s,
             stale_after_s=cfg.stale_after_s,
             margin_m=cfg.tracking_margin_m,
+            max_error_m=cfg.max_position_error_m,
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
         self.session = await loop.run_in_executor(None, open_session, self.bus)
@@ -258,17 +260,20 @@ class Agent:
         pos = snap.pos_domain[0]
         known = bool(np.all(np.isfinite(pos)))
         control = coord.control()
+        clearance = self.clearance(vehicle)
         if control.send and known:
-            own_fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s)
+            certain = not vehicle.sigma_m > cfg.max_position_error_m  # unknown (NaN) is capped
+            own_fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s) and certain
             step = self.controller.step(
-                pos, own_fresh, team, control.mode, control.target, control.descend, coord.z_land
-            )
+                pos, own_fresh, team, control.mode, control.target, control.descend,
+                coord.z_land, clearance_m=clearance, drift_domain=snap.drift_domain[0],
+            )  # fmt: skip
             self._send(velocity_setpoint(vehicle.sysid, step.vel_ned, int(now * 1000) & 0xFFFFFFFF))
             coord.observe(now, step, pos, team, self.sender)
             self.last_step = step
             self._record(now, pos, step, control.mode.value)
         if known:
-            self._publish(vehicle, pos)
+            self._publish(vehicle, pos, clearance)
             self._follow_cells(pos)
         self._flush_commands(now)
         self.stats.ticks += 1
@@ -287,7 +292,14 @@ class Agent:
                         mode, self.coordinator.phase.name.lower())  # fmt: skip
 
     # -- bus side -------------------------------------------------------------------------------
-    def _publish(self, vehicle: FleetVehicle, pos_domain: np.ndarray) -> None:
+    def clearance(self, vehicle: FleetVehicle) -> float:
+        """Its position clearance (m), as the central loop counts it (`loop.clearance_m`)."""
+        cfg = self.config
+        sigma, spread = np.array([vehicle.sigma_m]), np.array([vehicle.local_track.drift_spread])
+        return float(clearance_m(sigma, spread, cfg.position_error_floor_m,
+                                 cfg.max_position_error_m, self.safety.alpha_gain)[0])  # fmt: skip
+
+    def _publish(self, vehicle: FleetVehicle, pos_domain: np.ndarray, clearance: float) -> None:
         pos = self.frame.enu_from_domain(pos_domain)
         cell = keys.cell_of(pos[0], pos[1], self.cell_m)
         if cell != self._publish_cell or self._publisher is None:
@@ -297,7 +309,9 @@ class Agent:
                 keys.state_key(self.mission, self.sysid, cell)
             )
             self._publish_cell = cell
-        vn, ve, vd = vehicle.vel_ned_m_s
+        # What it moves by: its velocity report and the drift that report does not explain.
+        vn, ve, vd = (v + w for v, w in zip(vehicle.vel_ned_m_s, vehicle.local_track.drift,
+                                            strict=True))  # fmt: skip
         self._seq += 1
         state = VehicleState(
             sysid=self.sysid,
@@ -308,6 +322,7 @@ class Agent:
             pos_enu_m=(float(pos[0]), float(pos[1]), float(pos[2])),
             vel_enu_mps=(ve, vn, -vd),
             flags=self.coordinator.flags,
+            clearance_m=clearance,
         )
         self._publisher.put(state.encode())
         self.stats.published += 1

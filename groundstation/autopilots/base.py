@@ -23,9 +23,10 @@ MAV = mavlink2
 CommandSpec = tuple[int, tuple[float, ...]]  # (MAV_CMD, params)
 #: The global solution, kept for the readiness cross-check and the operator (Hz).
 GLOBAL_POSITION_HZ = 2.0
-#: GPS_GLOBAL_ORIGIN and HOME_POSITION: asked for as slow streams, so that they arrive (again)
-#: without a one-shot request that may come before they exist (Hz).
-PLACEMENT_HZ = 0.5
+#: What places the local solution in the mission frame: both autopilots send these when they
+#: change (PX4's GPS_GLOBAL_ORIGIN stream sends only then: SITL sent it once, at link start, so
+#: an interval request brings nothing), so they are requested once, until they arrive.
+PLACEMENT = (MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, MAV.MAVLINK_MSG_ID_HOME_POSITION)
 #: Global and local solutions further apart than this (3-D, m) are a contradiction: not ready.
 #: PX4 SIH's global altitude jumps by 1.4 m, so the bound leaves room for that.
 AGREE_M = 3.0
@@ -122,8 +123,6 @@ class Autopilot(ABC):
         rates = {
             MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: position_hz,
             MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: GLOBAL_POSITION_HZ,
-            MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: PLACEMENT_HZ,
-            MAV.MAVLINK_MSG_ID_HOME_POSITION: PLACEMENT_HZ,
             MAV.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
             self.estimator_msg_id: 2.0,
             MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,

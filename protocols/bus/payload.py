@@ -1,10 +1,10 @@
 """Binary payloads of the distributed bus: fixed layout, little-endian, validated on decode.
 
-`VehicleState` (59 bytes):
+`VehicleState` (63 bytes):
 
     offset  size  field
     0       2     magic b"SW"
-    2       1     version (2)
+    2       1     version (3)
     3       1     phase (see `Phase`)
     4       1     flags (see `Flag`)
     5       2     sysid (u16)
@@ -15,6 +15,9 @@
                   (received from the vehicle), not when it was sent
     23      24    pos_enu_m: x east, y north, z up (3 × f64), in the mission frame
     47      12    vel_enu_mps (3 × f32): the vehicle's measured velocity
+    59      4     clearance_m (f32): how far the reported position may be off (the vehicle's
+                  position uncertainty as the safety filter counts it, ≥ 0), so that a pair
+                  keeps d_safe plus both clearances
 
 Anything else (wrong size, magic, version, a non-finite number, a phase or flag out of range)
 raises `PayloadError`, which receivers count and drop.
@@ -28,8 +31,10 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
 MAGIC = b"SW"
-VERSION = 2
-_STATE = struct.Struct("<2sBBBHIIq3d3f")
+VERSION = 3
+_STATE = struct.Struct("<2sBBBHIIq3d3ff")
+#: A clearance above this (m) is not a vehicle's position uncertainty.
+MAX_CLEARANCE_M = 1000.0
 
 
 class PayloadError(ValueError):
@@ -75,6 +80,7 @@ class VehicleState:
     pos_enu_m: tuple[float, float, float]
     vel_enu_mps: tuple[float, float, float]
     flags: Flag = Flag.NONE
+    clearance_m: float = 0.0
 
     def encode(self) -> bytes:
         return _STATE.pack(
@@ -88,6 +94,7 @@ class VehicleState:
             self.stamp_ns,
             *self.pos_enu_m,
             *self.vel_enu_mps,
+            self.clearance_m,
         )
 
     @classmethod
@@ -102,7 +109,9 @@ class VehicleState:
         if flags & ~_FLAG_MASK:
             raise PayloadError(f"unknown flags {flags:#x}")
         if not all(math.isfinite(v) for v in numbers):
-            raise PayloadError("non-finite position or velocity")
+            raise PayloadError("non-finite position, velocity or clearance")
+        if not 0.0 <= numbers[6] <= MAX_CLEARANCE_M:
+            raise PayloadError(f"clearance {numbers[6]:g} m out of range")
         if sysid == 0:
             raise PayloadError("system id 0 is not a vehicle")
         return cls(
@@ -112,8 +121,9 @@ class VehicleState:
             stamp,
             Phase(phase),
             tuple(numbers[:3]),
-            tuple(numbers[3:]),
+            tuple(numbers[3:6]),
             Flag(flags),
+            numbers[6],
         )
 
 

@@ -10,6 +10,10 @@ Default rates are never assumed, in either direction:
   60 000 messages/s into the service at 250 vehicles. The link's own messages (KEEP) never are.
 A message whose SET_MESSAGE_INTERVAL is refused or never answered falls back to
 REQUEST_DATA_STREAM for the stream group that carries it (older ArduPilot, some companions).
+Messages sent on change only (``once``: PX4's GPS_GLOBAL_ORIGIN stream sends only when the
+origin moves, ArduPilot sends HOME_POSITION when home is set) are asked for with
+MAV_CMD_REQUEST_MESSAGE until they have arrived once; after that the vehicle sends their
+changes itself.
 Rates are measured from the per-message counts the caller keeps. Sans-I/O: commands go through
 a :class:`~protocols.mavlink.commands.CommandSender`, time is an argument.
 """
@@ -69,11 +73,14 @@ class StreamRequester:
         rates_hz: Mapping[int, float],
         stream_of: Mapping[int, int],
         *,
+        once: tuple[int, ...] = (),
         retry_s: float = 3.0,
     ) -> None:
-        """``rates_hz``: message id -> rate; ``stream_of``: message id -> MAV_DATA_STREAM id."""
+        """``rates_hz``: message id -> rate; ``stream_of``: message id -> MAV_DATA_STREAM id;
+        ``once``: message ids requested until they arrive (MAV_CMD_REQUEST_MESSAGE)."""
         self.target = target
         self.retry_s = retry_s
+        self._once = dict.fromkeys(once, -1e18)  # message id -> last requested
         self._wanted = {
             msg_id: _Wanted(rate, stream_of.get(msg_id)) for msg_id, rate in rates_hz.items()
         }
@@ -114,12 +121,23 @@ class StreamRequester:
                     out.append(self._data_stream(wanted.stream_id, self._group_rate(wanted)))
             else:
                 wanted.command = self._interval(msg_id, 1e6 / wanted.rate_hz, now, sender)
+        self._request_once(now, last_seen, sender)
         self._stop_unused(now, sender)
         return out
 
+    def _request_once(
+        self, now: float, last_seen: Callable[[int], float], sender: CommandSender
+    ) -> None:
+        for msg_id, requested_at in self._once.items():
+            if last_seen(msg_id) > -1e18 or now - requested_at < self.retry_s:
+                continue
+            self._once[msg_id] = now
+            sender.submit(self.target, MAV.MAV_CMD_REQUEST_MESSAGE, (msg_id,), now, supersede=False)
+
     def missing(self, now: float, last_seen: Callable[[int], float]) -> list[int]:
-        """Ids of the messages not arriving yet."""
-        return [m for m, w in self._wanted.items() if not self._arriving(w, last_seen(m), now)]
+        """Ids of the messages not arriving yet (streams) or never arrived (once)."""
+        streams = [m for m, w in self._wanted.items() if not self._arriving(w, last_seen(m), now)]
+        return streams + [m for m in self._once if last_seen(m) <= -1e18]
 
     def complete(self, now: float, last_seen: Callable[[int], float]) -> bool:
         return not self.missing(now, last_seen)
@@ -145,7 +163,12 @@ class StreamRequester:
 
     def _stop_unused(self, now: float, sender: CommandSender) -> None:
         for msg_id, rate in self.rates.items():
-            if rate <= UNUSED_HZ or msg_id in self._wanted or msg_id in KEEP:
+            if (
+                rate <= UNUSED_HZ
+                or msg_id in self._wanted
+                or msg_id in self._once
+                or msg_id in KEEP
+            ):
                 continue
             unused = self._unused.setdefault(msg_id, _Unused())
             if unused.attempts >= STOP_ATTEMPTS or now - unused.requested_at < self.retry_s:

@@ -142,7 +142,9 @@ class ArduPilotFlavour(Flavour):
     sensor_words = SensorWords(present=0x5371FC2F, enabled=0x52619C2F, health=0x57719C2F)
     estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
     const_pos_at_rest = False
-    announces_home = True
+    announced_at_home = (MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    announced_at_arming = (MAV.MAVLINK_MSG_ID_HOME_POSITION,)
+    on_change_only = frozenset()
     # SITL: GPS_RAW_INT h_acc 300, v_acc 300 mm. Its EKF reports no accuracy in metres
     # (EKF_STATUS_REPORT carries test ratios), so the estimator's is the receiver's.
     gps_accuracy_m = (0.3, 0.3)

@@ -206,9 +206,15 @@ class Flavour(ABC):
     #: The estimator reports constant-position mode whenever the vehicle is at rest on the
     #: ground, also with a position (PX4's EKF2: const_pos_mode includes vehicle_at_rest).
     const_pos_at_rest: bool
-    #: HOME_POSITION and GPS_GLOBAL_ORIGIN are sent unasked when home is set, and HOME_POSITION
-    #: again at arming (ArduPilot's AP_AHRS::set_home); PX4 streams them (default_streams).
-    announces_home: bool
+    #: Sent once, unasked, when the EKF origin and home are set (ArduPilot's AP_AHRS::set_home:
+    #: HOME_POSITION and GPS_GLOBAL_ORIGIN; PX4 GPS_GLOBAL_ORIGIN, on its update).
+    announced_at_home: tuple[int, ...]
+    #: Sent once, unasked, at arming, which sets home again (ArduPilot: HOME_POSITION; PX4's
+    #: periodic HOME_POSITION carries the new one).
+    announced_at_arming: tuple[int, ...]
+    #: Streams that send only when their content changes, whatever interval is asked (PX4's
+    #: GPS_GLOBAL_ORIGIN stream); a ground station gets them with MAV_CMD_REQUEST_MESSAGE.
+    on_change_only: frozenset[int]
     #: 1-sigma accuracies (m, horizontal and vertical) the vehicle reports with a good fix:
     #: in GPS_RAW_INT h_acc, v_acc, and in ESTIMATOR_STATUS.
     gps_accuracy_m: tuple[float, float]

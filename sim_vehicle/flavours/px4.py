@@ -136,7 +136,8 @@ class PX4Flavour(Flavour):
     # The onboard (API/offboard) link a ground station uses in SITL (UDP 14540 + i): PX4's
     # MAVLINK_MODE_ONBOARD defaults (mavlink_main.cpp) of the messages the emulator builds, Hz;
     # GPS_RAW_INT follows each GPS fix (SITL: 8 Hz), MISSION_CURRENT comes from the mission
-    # service. ATTITUDE's 100 Hz is capped at the physics rate (50 Hz by default).
+    # service; GPS_GLOBAL_ORIGIN (1 Hz there) sends on change only. ATTITUDE's 100 Hz is capped
+    # at the physics rate (50 Hz by default).
     default_streams = MappingProxyType(
         {
             MAV.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
@@ -153,7 +154,6 @@ class PX4Flavour(Flavour):
             MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0,
             MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
             MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
-            MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
             MAV.MAVLINK_MSG_ID_GPS_RAW_INT: 8.0,
             MAV.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
             MAV.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
@@ -187,7 +187,11 @@ class PX4Flavour(Flavour):
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
     # SITL on the ground: 0x3FF, every bit up to PRED_POS_HORIZ_ABS, CONST_POS_MODE included.
     const_pos_at_rest = True
-    announces_home = False
+    # SITL sent GPS_GLOBAL_ORIGIN once, at link start, and again only when asked
+    # (MAV_CMD_REQUEST_MESSAGE): its stream sends on updates of the EKF origin only.
+    announced_at_home = (MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,)
+    announced_at_arming = ()
+    on_change_only = frozenset({MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN})
     # SITL on the ground: GPS_RAW_INT h_acc 900, v_acc 1780 mm; ESTIMATOR_STATUS
     # pos_horiz_accuracy 0.29 m, pos_vert_accuracy 0.06 m.
     gps_accuracy_m = (0.9, 1.78)
