@@ -2,9 +2,10 @@
 
     python -m bench.live_ingest [--vehicles 100] [--seconds 60] [--rate 30000]
 
-Traffic: what N vehicles send the service (GLOBAL_POSITION_INT 10 Hz, SYS_STATUS, EKF_STATUS_REPORT
-and EXTENDED_SYS_STATE 2 Hz, BATTERY_STATUS and HEARTBEAT 1 Hz), packed by pymavlink, one frame
-per datagram, each vehicle with its own address. Two measurements, each on one core:
+Traffic: what N vehicles send the service once it has asked (LOCAL_POSITION_NED 10 Hz;
+GLOBAL_POSITION_INT, SYS_STATUS, EKF_STATUS_REPORT and EXTENDED_SYS_STATE 2 Hz; BATTERY_STATUS,
+GPS_RAW_INT and HEARTBEAT 1 Hz), packed by pymavlink, one frame per datagram, each vehicle with
+its own address. Two measurements, each on one core:
 
 1. In memory (no kernel): ours feeds every datagram to the service's receive path as the event
    loop would (UdpEndpoint.datagram_received -> FrameParser per peer -> Router -> Fleet, with
@@ -40,7 +41,8 @@ from protocols.mavlink.link import Endpoint, UdpServerLink
 
 MAV = mavlink2
 ORIGIN = (-35.363262, 149.165237, 584.0)
-RATES = {"position": 10, "sys_status": 2, "ekf": 2, "extended": 2, "battery": 1, "heartbeat": 1}
+RATES = {"local": 10, "global": 2, "sys_status": 2, "ekf": 2, "extended": 2, "battery": 1,
+         "gps": 1, "heartbeat": 1}  # fmt: skip
 RCVBUF = 8 * 1024 * 1024
 
 
@@ -54,10 +56,12 @@ def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
             phase = (t_ms + 10 * (i % 100)) % 1000  # spread the vehicles over the second
             msgs = []
             if phase % 100 == 0:
+                msgs.append(MAV.MAVLink_local_position_ned_message(
+                    t_ms, 1.1 * i, 0.0, -10.0, 0.1, -0.05, 0.0))  # fmt: skip
+            if phase % 500 == 0:
                 lat, lon = int((ORIGIN[0] + 1e-5 * i) * 1e7), int(ORIGIN[1] * 1e7)
                 msgs.append(MAV.MAVLink_global_position_int_message(
                     t_ms, lat, lon, 594000, 10000, 10, -5, 0, 9000))  # fmt: skip
-            if phase % 500 == 0:
                 msgs.append(MAV.MAVLink_sys_status_message(
                     1 << 28, 1 << 28, 1 << 28, 200, 12100, -1, 90, 0, 0, 0, 0, 0, 0))  # fmt: skip
                 msgs.append(MAV.MAVLink_ekf_status_report_message(0x1F, 0.1, 0.1, 0.1, 0.1, 0.1))
@@ -66,6 +70,8 @@ def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
                 msgs.append(MAV.MAVLink_heartbeat_message(2, 3, 217, 4, 4, 3))
                 msgs.append(MAV.MAVLink_battery_status_message(
                     0, 0, 0, 2500, [12100] + [65535] * 9, 500, -1, -1, 90))  # fmt: skip
+                fix = (3, lat, lon, 594000, 80, 80, 0, 0, 10, 0, 300, 300, 0, 0)
+                msgs.append(MAV.MAVLink_gps_raw_int_message(t_ms * 1000, *fix))
             out += [(i, m.pack(mav)) for m in msgs]
     return out
 

@@ -1,12 +1,16 @@
 """How close vehicles came to each other on their own local estimates, from a run's telemetry.
 
 Each vehicle's LOCAL_POSITION_NED is placed through its own GPS_GLOBAL_ORIGIN (the origin of its
-local frame), the one in force when the sample was sent: east, north, up of that origin in the
-mission frame (pymap3d), plus (y, x, −z). No home, no glitch filter and no dead reckoning: this
-is what the autopilots themselves believed, independent of the ground station's own view. A
-vehicle counts once it is more than ``above_m`` over the point where it was first placed (its
-pad); pairs are compared on a common time grid, positions interpolated linearly between samples
-no further apart than ``max_gap_s``.
+local frame), the one in force when the sample was sent: east and north of that origin in the
+mission frame (pymap3d), plus (y, x). Two vertical references:
+- ``pad`` (the ground station's, `fleet`): height above the point where it was first placed
+  (its pad, all pads on the covered ground), from −z alone: the vehicle's own local estimate;
+- ``amsl``: up of its origin's altitude above the mission origin's, plus −z: where its global
+  altitude puts it (PX4 SITL's origins differed by up to a metre on one level ground).
+No glitch filter and no dead reckoning: what the autopilots themselves reported, independent of
+the ground station's own view. A vehicle counts once it is more than ``above_m`` over its pad;
+pairs are compared on a common time grid, positions interpolated linearly between samples no
+further apart than ``max_gap_s``.
 """
 
 from __future__ import annotations
@@ -36,7 +40,13 @@ class Approach:
 class _Track:
     origin_enu: np.ndarray | None = None
     t: list[float] = field(default_factory=list)
-    enu: list[np.ndarray] = field(default_factory=list)
+    enu: list[np.ndarray] = field(default_factory=list)  # up through the origin's altitude
+    origin_up: list[float] = field(default_factory=list)  # that origin's up, per sample
+
+    def up_above_pad(self) -> np.ndarray:
+        """(T,) height above the first placed sample, from the local solution alone (−z)."""
+        local = np.asarray(self.enu)[:, 2] - np.asarray(self.origin_up)
+        return local - local[0]
 
 
 class LocalTracks:
@@ -70,15 +80,22 @@ class LocalTracks:
             self.t0 = t if self.t0 is None else self.t0
             track.t.append(t - self.t0)
             track.enu.append(track.origin_enu + np.array([msg.y, msg.x, -msg.z]))
+            track.origin_up.append(float(track.origin_enu[2]))
 
     def _track(self, msg) -> _Track:
         return self.tracks.setdefault(msg.get_srcSystem(), _Track())
 
     def closest(
-        self, *, above_m: float = 1.0, step_s: float = 0.05, max_gap_s: float = 1.0
+        self,
+        *,
+        vertical: str = "pad",
+        above_m: float = 1.0,
+        step_s: float = 0.05,
+        max_gap_s: float = 1.0,
     ) -> dict[tuple[int, int], Approach]:
         """The closest approach of each pair that was ever up (``above_m`` over its pad) at
-        once, by system ids (lower first)."""
+        once, by system ids (lower first), with heights above the pads (``vertical="pad"``)
+        or through the origins' altitudes (``"amsl"``)."""
         ids = sorted(s for s, tr in self.tracks.items() if len(tr.t) >= 2)
         if len(ids) < 2:
             return {}
@@ -86,11 +103,15 @@ class LocalTracks:
         grid = np.arange(0.0, end + step_s, step_s)
         pos, up = {}, {}
         for s in ids:
-            t = np.asarray(self.tracks[s].t)
-            enu = np.asarray(self.tracks[s].enu)
+            track = self.tracks[s]
+            t = np.asarray(track.t)
+            enu = np.asarray(track.enu)
+            height = track.up_above_pad()
+            if vertical == "pad":
+                enu = np.column_stack([enu[:, :2], height])
             pos[s] = np.column_stack([np.interp(grid, t, enu[:, k]) for k in range(3)])
             covered = _covered(grid, t, max_gap_s)
-            up[s] = covered & (pos[s][:, 2] - enu[0, 2] > above_m)
+            up[s] = covered & (np.interp(grid, t, height) > above_m)
         out: dict[tuple[int, int], Approach] = {}
         for k, a in enumerate(ids):
             for b in ids[k + 1 :]:

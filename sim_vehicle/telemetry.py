@@ -182,9 +182,8 @@ def gps_global_origin(v: Vehicle, now: float, _snap: Snapshot) -> MAVLinkMessage
 
 
 def extended_sys_state(v: Vehicle, _now: float, _snap: Snapshot) -> MAVLinkMessage:
-    # Both SITLs report a multicopter as MAV_VTOL_STATE_MC.
     return MAV.MAVLink_extended_sys_state_message(
-        vtol_state=MAV.MAV_VTOL_STATE_MC, landed_state=v.landed_state()
+        vtol_state=v.flavour.vtol_state, landed_state=v.landed_state()
     )
 
 

@@ -279,3 +279,27 @@ def test_the_agent_finishes_after_its_vehicle_is_down(mission):
     assert coord.phase is Phase.LANDED
     assert not coord.finished(now + 0.2 + LINGER_S - 0.1)
     assert coord.finished(now + 0.2 + LINGER_S)
+
+
+def test_an_agent_restarted_over_a_flying_vehicle_asks_for_what_places_it(mission):
+    """The vehicle sent its origin and home when they were set, long before this agent: it asks
+    for them (MAV_CMD_REQUEST_MESSAGE) and adopts the vehicle once they are there."""
+    coord = AgentCoordinator(mission, 0, np.zeros(3), 0.0, z_floor=0.2)
+    v = vehicle(flying=True)
+    v.origin_en_m = v.home_local_ned = None  # heard nothing of them yet
+    for msg_id in (MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, MAV.MAVLINK_MSG_ID_HOME_POSITION):
+        del v.msg_seen[msg_id]
+    sender = CommandSender(own_sysid=255)
+    assert not coord.attach(v, 0.0, sender)
+    asked = []
+    for k in range(3):
+        for _, msg in sender.poll(0.1 * k):
+            asked.append((msg.command, int(msg.param1)))
+            ack = MAV.MAVLink_command_ack_message(msg.command, 0, 0, 0, 255, 190)
+            sender.on_ack(ack, (1, 1), 0.1 * k)
+    request = MAV.MAV_CMD_REQUEST_MESSAGE
+    assert (request, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN) in asked
+    assert (request, MAV.MAVLINK_MSG_ID_HOME_POSITION) in asked
+    place(v, height_m=3.0)
+    assert coord.attach(v, 0.5, sender)
+    assert coord.adopted

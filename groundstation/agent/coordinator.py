@@ -29,12 +29,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.bus.payload import Flag, Phase
 from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
+from protocols.mavlink.streams import StreamRequester
 
 from ..autopilots import LaunchStep, autopilot_for
+from ..autopilots.base import PLACEMENT
 from ..fleet import VehicleState
 from ..loop import Mode
 from ..mission import LifecycleTimeouts, VehicleLifecycle
@@ -49,6 +52,8 @@ from ..supervisor import (
 )
 from .controller import AgentStep
 from .neighbours import NeighbourView, has_flag, in_phases
+
+MAV = mavlink2
 
 #: After its vehicle is down, an agent keeps publishing for this long (mission s), then ends.
 LINGER_S = 2.0
@@ -117,15 +122,25 @@ class AgentCoordinator(StartPause):
         self.done_at: float | None = None
         self.adopted = False  # the vehicle was flying when this agent found it
         self._land_pending = False  # land once the adopted vehicle is under control
+        self._placing: StreamRequester | None = None  # placement asked for before attach
         self.events: list[str] = []
 
     # -- the vehicle ----------------------------------------------------------------------------
-    def attach(self, vehicle: VehicleState, now: float) -> bool:
+    def attach(
+        self, vehicle: VehicleState, now: float, sender: CommandSender | None = None
+    ) -> bool:
         """Make the lifecycle once the vehicle's flavour is known (and, if it is armed, its
-        position: it may be flying); True if made."""
+        position: it may be flying); True if made. Until then, asks the vehicle (through
+        ``sender``) for what places its position: a vehicle sends its origin and home only when
+        they change, long before an agent restarted over it is there to hear them."""
         if self.lifecycle is not None or vehicle.autopilot is None:
             return False
         if vehicle.armed and not vehicle.has_position:
+            if sender is not None:
+                if self._placing is None:
+                    rates = {MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self.config.control_rate_hz}
+                    self._placing = StreamRequester((vehicle.sysid, 1), rates, {}, once=PLACEMENT)
+                self._placing.poll(now, vehicle.seen, sender)
             return False
         autopilot = autopilot_for(vehicle.autopilot)
         if autopilot is None:

@@ -247,7 +247,7 @@ class Agent:
             return
         t0 = time.perf_counter()
         coord, cfg = self.coordinator, self.config
-        if coord.attach(vehicle, now):
+        if coord.attach(vehicle, now, self.sender):
             self._drain_events(now)
         self._cells.drain(self._on_state)
         self.table.expire(now)

@@ -2,8 +2,9 @@
 
 Reads RUN_DIR/telemetry.tlog (and RUN_DIR/scenario.toml for the mission origin and d_safe):
 each vehicle's LOCAL_POSITION_NED placed through its own GPS_GLOBAL_ORIGIN, as the autopilots
-themselves saw it (`groundstation.separation`). Exit status 0 if every pair that was up at once
-stayed at least d_safe apart, 1 if not.
+themselves saw it (`groundstation.separation`), with heights above each vehicle's pad (the
+verdict: exit status 0 if every pair that was up at once stayed at least d_safe apart, 1 if not)
+and, for comparison, through the origins' AMSL altitudes.
 """
 
 from __future__ import annotations
@@ -43,15 +44,26 @@ def run(args: argparse.Namespace) -> int:
             tracks.add(msg._timestamp, msg)
     finally:
         log.close()
-    approaches = tracks.closest(above_m=args.above)
-    for (a, b), approach in sorted(approaches.items()):
-        print(f"vehicles {a} and {b}: {approach.distance_m:.2f} m at t = {approach.t:.1f} s")
-    worst = closest_pair(approaches.values())
-    if worst is None:
-        print(f"no two vehicles were more than {args.above:g} m up at once")
-        return 0
-    a, b = worst.sysids
-    kept = worst.distance_m >= d_safe_m
-    print(f"closest: {worst.distance_m:.2f} m (vehicles {a} and {b}, t = {worst.t:.1f} s), "
-          f"d_safe {d_safe_m:g} m: {'kept' if kept else 'NOT KEPT'}")  # fmt: skip
-    return 0 if kept else 1
+    verdicts = []
+    for vertical, words in VIEWS:
+        approaches = tracks.closest(vertical=vertical, above_m=args.above)
+        print(f"{words}:")
+        for (a, b), approach in sorted(approaches.items()):
+            print(f"  vehicles {a} and {b}: {approach.distance_m:.2f} m at t = {approach.t:.1f} s")
+        worst = closest_pair(approaches.values())
+        if worst is None:
+            print(f"  no two vehicles were more than {args.above:g} m up at once")
+            continue
+        a, b = worst.sysids
+        kept = worst.distance_m >= d_safe_m
+        verdicts.append(kept or vertical != "pad")
+        print(f"  closest: {worst.distance_m:.2f} m (vehicles {a} and {b}, t = {worst.t:.1f} s),"
+              f" d_safe {d_safe_m:g} m: {'kept' if kept else 'NOT KEPT'}")  # fmt: skip
+    return 0 if all(verdicts) else 1
+
+
+VIEWS = (
+    ("pad", "on their local solutions, heights above each one's pad (as the ground station "
+            "flies them)"),
+    ("amsl", "placed through their GPS_GLOBAL_ORIGIN altitudes (AMSL)"),
+)  # fmt: skip

@@ -140,6 +140,7 @@ class ArduPilotFlavour(Flavour):
     # SITL, ready on the ground; PREARM_CHECK is present and enabled whenever arming checks are
     # on, healthy once they pass (GCS_MAVLINK::update_sensor_status_flags).
     sensor_words = SensorWords(present=0x5371FC2F, enabled=0x52619C2F, health=0x57719C2F)
+    vtol_state = MAV.MAV_VTOL_STATE_MC
     estimator_msg_id = MAV.MAVLINK_MSG_ID_EKF_STATUS_REPORT
     const_pos_at_rest = False
     announced_at_home = (MAV.MAVLINK_MSG_ID_HOME_POSITION, MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)

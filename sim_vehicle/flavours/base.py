@@ -201,6 +201,8 @@ class Flavour(ABC):
     capabilities: int
     flight_sw_version: int
     sensor_words: SensorWords
+    #: EXTENDED_SYS_STATE.vtol_state of a multicopter (SITL: ArduCopter MC, PX4 UNDEFINED).
+    vtol_state: int
     estimator_msg_id: int
     estimator_flags: EstimatorFlags
     #: The estimator reports constant-position mode whenever the vehicle is at rest on the

@@ -184,6 +184,7 @@ class PX4Flavour(Flavour):
     flight_sw_version = (1 << 24) | (15 << 16) | 255
     # SITL, ready on the ground: present 0x0300402f, enabled 0x0301402f, health 0x1320c83f.
     sensor_words = SensorWords(present=0x0300402F, enabled=0x0301402F, health=0x1320C83F)
+    vtol_state = MAV.MAV_VTOL_STATE_UNDEFINED
     estimator_msg_id = MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS
     # SITL on the ground: 0x3FF, every bit up to PRED_POS_HORIZ_ABS, CONST_POS_MODE included.
     const_pos_at_rest = True
