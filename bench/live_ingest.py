@@ -37,13 +37,12 @@ from groundstation.fleet import Fleet
 from groundstation.frames import MissionFrame
 from groundstation.network import Network
 from protocols.mavlink.commands import CommandSender
-from protocols.mavlink.link import Endpoint, UdpServerLink
+from protocols.mavlink.link import UDP_RECEIVE_BUFFER, Endpoint, UdpServerLink
 
 MAV = mavlink2
 ORIGIN = (-35.363262, 149.165237, 584.0)
 RATES = {"local": 10, "global": 2, "sys_status": 2, "ekf": 2, "extended": 2, "battery": 1,
          "gps": 1, "heartbeat": 1}  # fmt: skip
-RCVBUF = 8 * 1024 * 1024
 
 
 def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
@@ -137,9 +136,6 @@ async def ours(frames_file: Path, total: int, vehicles: int, rate: float) -> tup
     link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), network.on_messages)
     await link.start()
     assert link.udp is not None
-    link.udp._transport.get_extra_info("socket").setsockopt(
-        socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF
-    )
     sender = start_sender(frames_file, link.local_address[1], vehicles, rate)
     loop = asyncio.get_running_loop()
     handled, cpu0, last_change = 0, time.process_time(), loop.time()
@@ -162,7 +158,7 @@ def plain_mavutil(frames_file: Path, total: int, vehicles: int, rate: float) -> 
     port = probe.getsockname()[1]
     probe.close()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
-    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
     sender = start_sender(frames_file, port, vehicles, rate)
     handled, cpu0 = 0, time.process_time()
     cpu = cpu0

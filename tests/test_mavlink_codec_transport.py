@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import Packer
+from protocols.mavlink.link import UDP_RECEIVE_BUFFER, Endpoint, UdpServerLink
 from protocols.mavlink.transport import StreamServer, UdpEndpoint, connect_stream
 
 MAV = mavlink2
@@ -62,6 +63,36 @@ def test_udp_endpoint_serves_several_peers_and_replies_to_each() -> None:
         assert replies_a.items[0][1].get_srcSystem() == 255
         for endpoint in (server, a, b):
             endpoint.close()
+
+    asyncio.run(main())
+
+
+def test_the_udpin_link_holds_a_burst_that_arrives_while_the_loop_is_busy() -> None:
+    """A swarm's telemetry queues in the kernel while the loop is in a long turn."""
+
+    async def main() -> None:
+        got: list[int] = []
+        link = UdpServerLink(
+            Endpoint("udpin", "127.0.0.1", 0), lambda _l, _s, ms, _n: got.extend(map(id, ms))
+        )
+        await link.start()
+        assert link.udp is not None
+        sock = link.udp._transport.get_extra_info("socket")
+        with open("/proc/sys/net/core/rmem_max") as f:
+            rmem_max = int(f.read())
+        buffer = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert buffer == 2 * min(UDP_RECEIVE_BUFFER, rmem_max)  # Linux doubles what is asked
+        burst = buffer // 2048  # a loopback datagram costs about 1 KiB of buffer
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        frame = hb(Packer(1, 1))
+        for _ in range(burst):  # no await: the loop cannot read until the burst is sent
+            sender.sendto(frame, link.local_address)
+        async with asyncio.timeout(5):
+            while len(got) < burst:
+                await asyncio.sleep(0.01)
+        assert link.counters().frames_ok == burst
+        sender.close()
+        await link.close()
 
     asyncio.run(main())
 

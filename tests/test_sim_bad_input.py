@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import Packer
+from protocols.mavlink.link import UDP_RECEIVE_BUFFER
 from protocols.mavlink.transport import UdpEndpoint, connect_stream
 from sim_vehicle.config import SwarmConfig
 from sim_vehicle.server import Swarm
@@ -141,7 +142,9 @@ def test_random_and_truncated_datagrams_over_udp() -> None:
 
     async def main() -> None:
         gcs = Gcs()
-        udp = await UdpEndpoint.open(gcs.on_messages, ("127.0.0.1", 0))
+        udp = await UdpEndpoint.open(
+            gcs.on_messages, ("127.0.0.1", 0), receive_buffer=UDP_RECEIVE_BUFFER
+        )
         config = SwarmConfig(
             flavour="px4", tcp_base=None, udp_out=udp.local_address, boot_time_s=0.0, speedup=4.0
         )

@@ -15,6 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.codec import Packer
+from protocols.mavlink.link import UDP_RECEIVE_BUFFER
 from protocols.mavlink.transport import UdpEndpoint
 from sim_vehicle.config import SwarmConfig
 from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault, LinkFaults
@@ -67,7 +68,9 @@ class Gcs:
 @contextlib.asynccontextmanager
 async def swarm_and_gcs(**config):
     gcs = Gcs()
-    gcs.udp = await UdpEndpoint.open(gcs.on_messages, ("127.0.0.1", 0))
+    gcs.udp = await UdpEndpoint.open(
+        gcs.on_messages, ("127.0.0.1", 0), receive_buffer=UDP_RECEIVE_BUFFER
+    )
     cfg = SwarmConfig(
         tcp_base=None,
         udp_out=gcs.udp.local_address,

@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 GCS_SYSID = 255  # ArduPilot's SYSID_MYGCS default
 GCS_COMPID = mavlink2.MAV_COMP_ID_MISSIONPLANNER  # 190
 KINDS = ("udpin", "tcp", "udpout")
+# A whole swarm shares one udpin socket; PX4 streams some 300 msg/s per vehicle until told to
+# stop, which outruns the kernel's default buffer (about 200 datagrams) in one slow loop turn.
+# The kernel caps this at net.core.rmem_max.
+UDP_RECEIVE_BUFFER = 4 << 20
 
 OnLinkMessages = Callable[["Link", Hashable, list[MAVLinkMessage], float], None]
 OnRaw = Callable[[bool, bytes], None]  # (outgoing, frame bytes)
@@ -156,6 +160,7 @@ class UdpServerLink(Link):
             clock=self.clock,
             max_peers=4096,
             peer_idle_s=30.0,
+            receive_buffer=UDP_RECEIVE_BUFFER,
         )
 
     @property

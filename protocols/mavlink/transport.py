@@ -161,6 +161,14 @@ class UdpEndpoint(asyncio.DatagramProtocol):
             # Many peers at a high rate can outrun the default socket buffer between loop turns.
             sock = transport.get_extra_info("socket")
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._receive_buffer)
+            granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // 2  # Linux doubles
+            if granted < self._receive_buffer:
+                log.warning(
+                    "UDP receive buffer is %d KiB of the %d KiB asked (net.core.rmem_max): "
+                    "telemetry bursts may be lost",
+                    granted >> 10,
+                    self._receive_buffer >> 10,
+                )
         if self._clock is None:
             self._clock = _loop_clock()
 
