@@ -41,8 +41,6 @@ from protocols.mavlink.link import UDP_RECEIVE_BUFFER, Endpoint, UdpServerLink
 
 MAV = mavlink2
 ORIGIN = (-35.363262, 149.165237, 584.0)
-RATES = {"local": 10, "global": 2, "sys_status": 2, "ekf": 2, "extended": 2, "battery": 1,
-         "gps": 1, "heartbeat": 1}  # fmt: skip
 
 
 def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
@@ -53,12 +51,12 @@ def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
         t_ms = slot * 10
         for i, mav in enumerate(packers):
             phase = (t_ms + 10 * (i % 100)) % 1000  # spread the vehicles over the second
-            msgs = []
+            lat, lon = int((ORIGIN[0] + 1e-5 * i) * 1e7), int(ORIGIN[1] * 1e7)
+            msgs = []  # LOCAL 10 Hz; GLOBAL, SYS_STATUS, EKF, EXTENDED 2 Hz; the rest 1 Hz
             if phase % 100 == 0:
                 msgs.append(MAV.MAVLink_local_position_ned_message(
                     t_ms, 1.1 * i, 0.0, -10.0, 0.1, -0.05, 0.0))  # fmt: skip
             if phase % 500 == 0:
-                lat, lon = int((ORIGIN[0] + 1e-5 * i) * 1e7), int(ORIGIN[1] * 1e7)
                 msgs.append(MAV.MAVLink_global_position_int_message(
                     t_ms, lat, lon, 594000, 10000, 10, -5, 0, 9000))  # fmt: skip
                 msgs.append(MAV.MAVLink_sys_status_message(

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from .frames import MissionFrame
+from .frames import MissionFrame, north_east_m
 from .position_track import PositionTrack
 
 MAV = mavlink2
@@ -44,10 +44,8 @@ _MAX_SPEED_CM_S = 10_000
 _MAX_LOCAL_M = 100_000.0
 _MAX_ACCURACY_M = 10_000.0
 _MAX_PARAMS = 256
-#: Metres per radian of latitude (mean earth radius): only for the size of a step between two
-#: GLOBAL_POSITION_INT samples, metres apart, where it is exact to a part in 10³.
-_EARTH_M = 6_371_000.0
-_E7_RAD = 1e-7 * math.pi / 180.0
+#: A reported accuracy older than this (s) is unknown: the streams carrying it come at 1 Hz.
+ACCURACY_STALE_S = 5.0
 #: Origin or home moving by more than this in the air is ignored (m; centimetres are rounding).
 _FROZEN_TOLERANCE_M = 0.5
 _IN_AIR = frozenset({MAV.MAV_LANDED_STATE_IN_AIR, MAV.MAV_LANDED_STATE_TAKEOFF,
@@ -78,8 +76,8 @@ class VehicleState:
     vel_ned_cm_s: tuple[int, int, int] = (0, 0, 0)
     global_boot_ms: int = -1
     global_at: float = NEVER
-    #: Latitude, longitude (1e-7 deg) and cos(latitude) of the first global sample.
-    global_ref_e7: tuple[int, int, float] | None = None
+    #: Latitude and longitude (1e-7 deg) of the first global sample (its step check's plane).
+    global_ref_e7: tuple[int, int] | None = None
     # GPS_GLOBAL_ORIGIN (1e-7 deg, mm AMSL), and its east/north offset in the mission frame (m)
     origin_e7: tuple[int, int, int] | None = None
     origin_en_m: tuple[float, float] | None = None
@@ -153,12 +151,15 @@ class VehicleState:
         vn, ve, vd = self.vel_ned_cm_s
         return vn / 100.0, ve / 100.0, vd / 100.0
 
-    @property
-    def sigma_m(self) -> float:
+    def sigma_at(self, now: float) -> float:
         """1-sigma 3-D position uncertainty (m) the vehicle reports: its estimator's, else its
-        GPS's; NaN when it reports neither."""
-        acc = self.estimator_accuracy_m or self.gps_accuracy_m
-        return math.hypot(*acc) if acc is not None else math.nan
+        GPS's, each only while it keeps coming (a stream the service stopped, PX4's GPS_RAW_INT,
+        must not stand in with an old value); NaN when it reports neither."""
+        for acc, msg_id in ((self.estimator_accuracy_m, MAV.MAVLINK_MSG_ID_ESTIMATOR_STATUS),
+                            (self.gps_accuracy_m, MAV.MAVLINK_MSG_ID_GPS_RAW_INT)):  # fmt: skip
+            if acc is not None and now - self.seen(msg_id) <= ACCURACY_STALE_S:
+                return math.hypot(*acc)
+        return math.nan
 
     def seen(self, msg_id: int) -> float:
         return self.msg_seen.get(msg_id, NEVER)
@@ -218,11 +219,9 @@ def _global_position(v: VehicleState, m) -> bool:
     # The step check in metres north, east, down of the tangent plane at the first sample (a
     # linearisation: samples are metres apart; a cos(lat) of each sample's own would turn 1 m
     # north into 1.5 m east at 35° S).
-    ref = v.global_ref_e7
-    if ref is None:
-        ref = v.global_ref_e7 = (lat, lon, math.cos(lat * _E7_RAD))
-    ned = ((lat - ref[0]) * _E7_RAD * _EARTH_M, (lon - ref[1]) * _E7_RAD * _EARTH_M * ref[2],
-           -m.alt / 1000.0)  # fmt: skip
+    if v.global_ref_e7 is None:
+        v.global_ref_e7 = (lat, lon)
+    ned = (*north_east_m(v.global_ref_e7, lat, lon), -m.alt / 1000.0)
     vel = (m.vx / 100.0, m.vy / 100.0, m.vz / 100.0)
     if not v.global_track.check(boot / 1000.0, ned, vel):
         return False
@@ -239,29 +238,31 @@ def _geodetic_e7(lat: int, lon: int, alt_mm: int) -> tuple[int, int, int] | None
 
 
 def _moved_in_air(v: VehicleState, old: tuple[int, int, int] | None, new: tuple[int, int, int],
-                  what: str) -> bool:  # fmt: skip
-    """True if ``what`` moved while the vehicle is in the air: it is then kept. Reported once a
-    flight: PX4 corrects its home altitude in steps of ≥ 1 m for 120 s after takeoff."""
+                  what: str) -> float | None:  # fmt: skip
+    """How far ``what`` moved (m) while the vehicle is in the air; None on the ground or before
+    it is set, where it may change. In the air the one from before takeoff is kept, whatever
+    comes: PX4 corrects its home altitude in steps of ≥ 1 m for 120 s after takeoff, and steps
+    under the tolerance would add up. A move beyond it is reported once a flight."""
     if old is None or not v.in_air:
         v.frozen_reported.discard(what)
-        return False
-    north = (new[0] - old[0]) * _E7_RAD * _EARTH_M
-    east = (new[1] - old[1]) * _E7_RAD * _EARTH_M * math.cos(old[0] * _E7_RAD)
+        return None
+    north, east = north_east_m(old, new[0], new[1])
     up = (new[2] - old[2]) / 1000.0
     moved = math.sqrt(north * north + east * east + up * up)
-    if moved <= _FROZEN_TOLERANCE_M:
-        return False
-    if what not in v.frozen_reported:
+    if moved > _FROZEN_TOLERANCE_M and what not in v.frozen_reported:
         v.frozen_reported.add(what)
         v.events.append(f"vehicle {v.sysid}: {what} moved {moved:.1f} m in the air: the one "
                         "from before takeoff is kept for this flight")  # fmt: skip
-    return True
+    return moved
 
 
 def _origin(v: VehicleState, m) -> bool:
     origin = _geodetic_e7(m.latitude, m.longitude, m.altitude)
-    if origin is None or _moved_in_air(v, v.origin_e7, origin, "GPS_GLOBAL_ORIGIN"):
+    if origin is None:
         return False
+    moved = _moved_in_air(v, v.origin_e7, origin, "GPS_GLOBAL_ORIGIN")
+    if moved is not None:
+        return moved <= _FROZEN_TOLERANCE_M  # kept; a real move is counted as rejected
     v.origin_e7 = origin  # the fleet places it in the mission frame (Fleet.ingest)
     return True
 
@@ -271,8 +272,9 @@ def _home(v: VehicleState, m) -> bool:
     local = (m.x, m.y, m.z)
     if home is None or not all(math.isfinite(c) and abs(c) <= _MAX_LOCAL_M for c in local):
         return False  # ArduPilot sends NaN for x, y, z until its EKF has an origin
-    if _moved_in_air(v, v.home_e7, home, "HOME_POSITION"):
-        return False
+    moved = _moved_in_air(v, v.home_e7, home, "HOME_POSITION")
+    if moved is not None:
+        return moved <= _FROZEN_TOLERANCE_M
     v.home_e7, v.home_local_ned = home, local
     return True
 
@@ -469,7 +471,7 @@ class Fleet:
         raw = np.array(
             [(*(v.origin_en_m or unplaced), *v.local_ned,
               (v.home_local_ned or NAN3)[2], v.position_at, v.last_rx, *v.local_vel_ned,
-              v.sigma_m, *v.local_track.drift, v.local_track.drift_spread) for v in vs],
+              v.sigma_at(now), *v.local_track.drift, v.local_track.drift_spread) for v in vs],
             dtype=float,
         ).reshape(n, 16)  # fmt: skip
         east = raw[:, 0] + raw[:, 3]  # origin east + local y (east)

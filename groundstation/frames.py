@@ -4,19 +4,33 @@
 - Mission ENU: metres about the mission origin (the geodetic point of the domain's (0, 0)),
   x east, y north, z up. Horizontal coordinates come from pymap3d (a maintained geodesy library,
   not a flat-earth formula). The vertical coordinate is the vehicle's height above its home
-  (GLOBAL_POSITION_INT.relative_alt): the paper's z is height above the covered ground, and
-  every home is on that ground. (The ENU "up" of a point 30 m away differs from it by the earth's
-  curvature, 0.07 mm, which is noise.)
+  (HOME_POSITION.z - LOCAL_POSITION_NED.z, `fleet`): the paper's z is height above the covered
+  ground, and every home is on that ground. (The ENU "up" of a point 30 m away differs from it
+  by the earth's curvature, 0.07 mm, which is noise.)
 - Domain units: ENU metres / scale (the controller's units; scale = 1 is metric).
 - NED: MAVLink local velocities, north-east-down m/s; converted once, on the way out.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pymap3d
+
+#: Mean earth radius (m) and 1e-7 degree in radians, for `north_east_m`.
+_EARTH_M = 6_371_000.0
+_E7_RAD = 1e-7 * math.pi / 180.0
+
+
+def north_east_m(ref_e7: tuple[int, ...], lat_e7: int, lon_e7: int) -> tuple[float, float]:
+    """Metres north and east of ``ref_e7`` (latitude, longitude in 1e-7 deg) on its tangent
+    plane. Only for fixes metres apart, where it is exact to a part in 10³ (steps between
+    samples, origin against global solution); the mission frame itself uses pymap3d."""
+    north = (lat_e7 - ref_e7[0]) * _E7_RAD * _EARTH_M
+    east = (lon_e7 - ref_e7[1]) * _E7_RAD * _EARTH_M * math.cos(ref_e7[0] * _E7_RAD)
+    return north, east
 
 
 @dataclass(frozen=True)
@@ -52,12 +66,6 @@ class MissionFrame:
 
     def enu_from_domain(self, pos_domain: np.ndarray) -> np.ndarray:
         return np.asarray(pos_domain, dtype=float) * self.scale_m
-
-    def domain_from_geodetic(
-        self, lat_deg: np.ndarray, lon_deg: np.ndarray, rel_alt_m: np.ndarray
-    ) -> np.ndarray:
-        """(N, 3) domain positions from geodetic arrays (see :meth:`enu_from_geodetic`)."""
-        return self.domain_from_enu(self.enu_from_geodetic(lat_deg, lon_deg, rel_alt_m))
 
     def vel_ned_from_domain(self, u_domain: np.ndarray) -> np.ndarray:
         """(N, 3) NED m/s from (N, 3) domain-unit velocities (x east, y north, z up)."""

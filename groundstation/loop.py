@@ -138,9 +138,6 @@ class ControlLoop:
         a = safety.obstacle_accel
         outgrown = math.sqrt(2.0 * diagonal / a) if a > 0 else math.inf  # ½·a·τ² = diagonal
         self.forget_after_s = min(obstacle_timeout_s, outgrown)
-        # Link-side limits in m/s, applied again after the filter as a last line of defence.
-        self.max_speed_m_s = safety.max_speed * frame.scale_m
-        self.max_climb_m_s = safety.max_climb * frame.scale_m
         self.nonfinite_total = 0
 
     def classify(self, snap: FleetSnapshot) -> np.ndarray:
@@ -266,17 +263,9 @@ def command_vel_ned(
 ) -> np.ndarray:
     """(N, 3) NED m/s to send for the filtered velocities ``u_domain``: less each vehicle's
     drift (itself bounded by the speed limits), within the speed and climb limits."""
-    drift = limit_domain(drift_domain, safety.max_speed, safety.max_climb)
+    drift = limit_velocity(drift_domain, safety.max_speed, safety.max_climb)
     vel = frame.vel_ned_from_domain(np.asarray(u_domain) - drift)
-    return limit_vel_ned(vel, safety.max_speed * frame.scale_m, safety.max_climb * frame.scale_m)
-
-
-def limit_domain(v: np.ndarray, max_speed: float, max_climb: float) -> np.ndarray:
-    """(N, 3) domain velocities with the horizontal speed and the climb rate clipped."""
-    v = np.asarray(v, dtype=float).reshape(-1, 3)
-    horizontal = np.linalg.norm(v[:, :2], axis=1)
-    scale = np.where(horizontal > max_speed, max_speed / np.maximum(horizontal, 1e-12), 1.0)
-    return np.column_stack([v[:, :2] * scale[:, None], np.clip(v[:, 2], -max_climb, max_climb)])
+    return limit_velocity(vel, safety.max_speed * frame.scale_m, safety.max_climb * frame.scale_m)
 
 
 def min_barrier(pos: np.ndarray, d_safe: float, obstacles: Obstacles, accel: float) -> float:
@@ -308,14 +297,13 @@ def clearance_m(
     return np.minimum(np.maximum(sigma, floor_m) + drift, max_m)
 
 
-def limit_vel_ned(vel_ned: np.ndarray, max_speed_m_s: float, max_climb_m_s: float) -> np.ndarray:
-    """(N, 3) NED m/s with the horizontal speed and the climb rate clipped to the limits."""
-    horizontal = np.linalg.norm(vel_ned[:, :2], axis=1)
-    scale = np.where(horizontal > max_speed_m_s, max_speed_m_s / np.maximum(horizontal, 1e-12), 1.0)
-    out = vel_ned.copy()
-    out[:, :2] *= scale[:, None]
-    out[:, 2] = np.clip(out[:, 2], -max_climb_m_s, max_climb_m_s)
-    return out
+def limit_velocity(v: np.ndarray, max_speed: float, max_climb: float) -> np.ndarray:
+    """(N, 3) velocities with the horizontal speed and the climb rate clipped; any frame whose
+    third axis is vertical (domain units/s ENU, or NED m/s: the clip is symmetric)."""
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    horizontal = np.linalg.norm(v[:, :2], axis=1)
+    scale = np.where(horizontal > max_speed, max_speed / np.maximum(horizontal, 1e-12), 1.0)
+    return np.column_stack([v[:, :2] * scale[:, None], np.clip(v[:, 2], -max_climb, max_climb)])
 
 
 def vehicle_step(

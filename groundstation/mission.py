@@ -173,7 +173,7 @@ class VehicleLifecycle:
         if phase is Phase.WAIT_HEALTHY:
             self._wait_healthy(now, state)
         elif phase is Phase.READY:
-            if self.health_problem(state) is not None and not state.armed:
+            if self.health_problem(state, now) is not None and not state.armed:
                 self._enter(Phase.WAIT_HEALTHY, now)
         elif phase is Phase.LAUNCHING:
             self._launching(now, state, sender)
@@ -220,16 +220,17 @@ class VehicleLifecycle:
             )
         ]
 
-    def health_problem(self, state: VehicleState) -> str | None:
+    def health_problem(self, state: VehicleState, now: float) -> str | None:
         """The autopilot's readiness (`Autopilot.health_problem`), then the uncertainty bound."""
         problem = self.autopilot.health_problem(state)
-        if problem is None and self.max_error_m is not None and state.sigma_m > self.max_error_m:
-            return (f"position uncertainty {state.sigma_m:.2f} m above "
+        sigma = state.sigma_at(now)
+        if problem is None and self.max_error_m is not None and sigma > self.max_error_m:
+            return (f"position uncertainty {sigma:.2f} m above "
                     f"max_position_error_m ({self.max_error_m:g} m)")  # fmt: skip
         return problem
 
     def _wait_healthy(self, now: float, state: VehicleState) -> None:
-        problem = self.health_problem(state)
+        problem = self.health_problem(state, now)
         self._problem = problem
         if problem is None:
             self.events.append(f"vehicle {self.sysid} healthy ({self.autopilot.name})")

@@ -49,6 +49,10 @@ DRIFT_TAU_S = 0.5
 SPREAD_TAU_S = 10.0
 #: Samples further apart than this (s) say nothing about drift.
 DRIFT_MAX_GAP_S = 1.0
+#: An apparent velocity beyond this (m/s) is clipped to it before it is averaged: SIH's drift
+#: stayed under 0.6 m/s at the 95th percentile, and an accepted step under STEP_FLOOR_M (an
+#: estimator reset, 0.45 m in 0.1 s is 4.5 m/s) is a jump, not a drift the loop should steer out.
+DRIFT_MAX_M_S = 1.0
 
 Vec3 = tuple[float, float, float]
 
@@ -110,7 +114,9 @@ class PositionTrack:
         return False
 
     def _average_drift(self, dev: Vec3, gap: float) -> None:
-        w = (dev[0] / gap, dev[1] / gap, dev[2] / gap)
+        size = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2]) / gap
+        k = min(1.0, DRIFT_MAX_M_S / size) / gap if size > 0.0 else 0.0
+        w = (dev[0] * k, dev[1] * k, dev[2] * k)
         d = self.drift
         off = math.sqrt((w[0] - d[0]) ** 2 + (w[1] - d[1]) ** 2 + (w[2] - d[2]) ** 2)
         self.drift_spread += min(1.0, gap / SPREAD_TAU_S) * (off - self.drift_spread)

@@ -27,6 +27,7 @@ import enum
 import math
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,6 +54,17 @@ H_AVERAGE_S = 5.0
 #: Staging ends once the farthest vehicle has come no closer than STAGE_TOLERANCE to its start
 #: in this long (mission s).
 STAGE_STALL_S = 10.0
+
+
+@dataclass
+class _PadView:
+    """One tick's fleet for launch decisions, built once (every READY vehicle consults it)."""
+
+    sysids: list[int]
+    index: dict[int, int]
+    pos_domain: np.ndarray  # (N, 3)
+    clear: np.ndarray  # (N,) position clearance, domain units
+    occupying: np.ndarray  # (N,) bool: airborne or launching, and placed
 
 
 class SwarmPhase(enum.Enum):
@@ -224,14 +236,14 @@ class Supervisor(StartPause):
         """Advance every lifecycle and the swarm phase; returns extra messages per system id."""
         out: list[tuple[int, MAVLinkMessage]] = []
         launching = self.started and self.phase is SwarmPhase.WAITING
-        snap = fleet.snapshot(now) if launching else None
+        pads = self._pad_view(fleet.snapshot(now)) if launching else None
         for sysid, life in sorted(self.lifecycles.items()):
             if link_lost(sysid):
                 if self.phase is SwarmPhase.ENDING and not life.done:
                     life.fail(now, "link lost while the mission ends")
                 continue
-            if snap is not None and life.phase is Phase.READY and life.configured:
-                self._launch_if_clear(sysid, snap, now)
+            if pads is not None and life.phase is Phase.READY and life.configured:
+                self._launch_if_clear(sysid, pads, now)
             out += [(sysid, m) for m in life.step(now, fleet.vehicles[sysid], sender)]
             self.events += life.events
             life.events.clear()
@@ -239,30 +251,31 @@ class Supervisor(StartPause):
         return out
 
     # -- launch from shared ground ------------------------------------------------------------
-    def _launch_if_clear(self, sysid: int, snap: FleetSnapshot, now: float) -> None:
+    def _pad_view(self, snap: FleetSnapshot) -> _PadView:
+        launching = [(life := self.lifecycles.get(int(s))) is not None
+                     and life.phase is Phase.LAUNCHING for s in snap.sysids]  # fmt: skip
+        placed = np.all(np.isfinite(snap.pos_domain), axis=1)
+        return _PadView(snap.sysids.tolist(), snap.index(), snap.pos_domain,
+                        self._clearance(snap), (snap.airborne | launching) & placed)  # fmt: skip
+
+    def _launch_if_clear(self, sysid: int, pads: _PadView, now: float) -> None:
         """Launch ``sysid`` unless an airborne or launching vehicle is over its pad."""
-        index = snap.index()
-        me = index[sysid]
-        pad = snap.pos_domain[me]
+        me = pads.index[sysid]
+        pad = pads.pos_domain[me]
         if not np.all(np.isfinite(pad)):
             return  # not placed yet: health keeps it READY only once it is, so this is brief
-        clear = self._clearance(snap)
-        blocker, apart, need = None, np.inf, 0.0
-        for k, other in enumerate(snap.sysids.tolist()):
-            life = self.lifecycles.get(other)
-            occupying = snap.airborne[k] or (life is not None and life.phase is Phase.LAUNCHING)
-            if other == sysid or not occupying or not np.all(np.isfinite(snap.pos_domain[k])):
-                continue
-            d = float(np.hypot(*(snap.pos_domain[k, :2] - pad[:2])))
-            threshold = self.pad_base + clear[me] + clear[k]
-            if d < threshold and d < apart:
-                blocker, apart, need = other, d, threshold
-        if blocker is None:
+        apart = np.hypot(*(pads.pos_domain[:, :2] - pad[:2]).T)
+        need = self.pad_base + pads.clear[me] + pads.clear
+        close = pads.occupying & (apart < need)
+        close[me] = False
+        if not close.any():
             self._blocked.pop(sysid, None)
             self.pads[sysid] = pad.copy()
             self.lifecycles[sysid].launch(now)
+            pads.occupying[me] = True  # for the vehicles after it in this tick
             return
-        self._wait_for_pad(sysid, blocker, apart, need, pad, now)
+        k = int(np.flatnonzero(close)[np.argmin(apart[close])])
+        self._wait_for_pad(sysid, pads.sysids[k], float(apart[k]), float(need[k]), pad, now)
 
     def _wait_for_pad(
         self, sysid: int, blocker: int, apart: float, need: float, pad: np.ndarray, now: float

@@ -2,8 +2,9 @@
 
 They are built from the same step snapshot as the rest of the telemetry, with plausible values,
 so that the load a ground station sees before it asks for less is the real one: PX4 SITL's
-onboard (API/offboard) link sent some 250 messages/s per vehicle unasked (ATTITUDE 100 Hz,
-HIGHRES_IMU and ATTITUDE_QUATERNION 50 Hz, ODOMETRY 30 Hz, ten more at 10 Hz).
+onboard (API/offboard) link sent about 400 messages/s per vehicle unasked (ATTITUDE 100 Hz;
+HIGHRES_IMU, ATTITUDE_QUATERNION and GLOBAL_POSITION_INT 50 Hz; LOCAL_POSITION_NED and
+ODOMETRY 30 Hz; seven more at 10 Hz).
 """
 
 from __future__ import annotations

@@ -332,17 +332,17 @@ class Vehicle:
 
     def gps_accuracy_m(self, now: float) -> tuple[float, float]:
         """1-sigma (horizontal, vertical) accuracy of the fix it reports, metres."""
-        h, v = self.flavour.gps_accuracy_m
-        if self.gps is GpsFault.DEGRADED:
-            return h + DEGRADED_SIGMA_M, v + DEGRADED_SIGMA_M
-        return (h, v) if self.gps_fix(now) else (math.inf, math.inf)
+        return self._accuracy(self.flavour.gps_accuracy_m, self.gps_fix(now))
 
     def estimator_accuracy_m(self) -> tuple[float, float]:
         """1-sigma (horizontal, vertical) accuracy of its position estimate, metres."""
-        h, v = self.flavour.estimator_accuracy_m
+        return self._accuracy(self.flavour.estimator_accuracy_m, self.position_ok())
+
+    def _accuracy(self, good: tuple[float, float], ok: bool) -> tuple[float, float]:
+        """``good`` with a good fix, worse with a degraded one, inf without."""
         if self.gps is GpsFault.DEGRADED:
-            return h + DEGRADED_SIGMA_M, v + DEGRADED_SIGMA_M
-        return (h, v) if self.position_ok() else (math.inf, math.inf)
+            return good[0] + DEGRADED_SIGMA_M, good[1] + DEGRADED_SIGMA_M
+        return good if ok else (math.inf, math.inf)
 
     def gps_fix(self, now: float) -> bool:
         started = self.boot_start is not None and now >= self.boot_start + self.timeline.gps_fix_s

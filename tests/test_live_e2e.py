@@ -245,7 +245,7 @@ async def test_px4_whose_home_altitude_jumps_in_flight_converges_safely_and_land
     assert service.fleet.glitches == 0  # and not in the solutions it flies by
     held = [e for _, e in service.events if "HOME_POSITION moved" in e]
     assert len(held) == 5  # once a flight, each
-    # PX4's onboard link was asked for less: ~250 messages/s a vehicle unasked.
+    # PX4's onboard link was asked for less: ~350 messages/s a vehicle unasked.
     now = service.clock.now()
     rates = [service.network.report(s, now).rate_in_hz for s in range(1, 6)]
     log.info(

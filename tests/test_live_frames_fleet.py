@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.fleet import Fleet
+from groundstation.fleet import ACCURACY_STALE_S, Fleet
 from groundstation.frames import MissionFrame
 
 MAV = mavlink2
@@ -189,6 +189,22 @@ def test_snapshot_carries_measured_velocity_uncertainty_and_airborne() -> None:
     assert snap.airborne.tolist() == [True, False, False]
 
 
+def test_an_accuracy_that_stops_coming_is_unknown_not_kept() -> None:
+    """PX4's GPS_RAW_INT is a stream the service stops: its last accuracy must not stand in
+    when the estimator's own is invalid."""
+    fleet = placed_fleet()
+    gps = MAV.MAVLink_gps_raw_int_message(0, 3, 0, 0, 0, 80, 80, 0, 0, 10, 0, 300, 400, 0, 0)
+    fleet.ingest(packed(gps, 1), 1.0)
+    invalid = MAV.MAVLink_estimator_status_message(0, 0x3FF, 0, 0, 0, 0, 0, 0, math.nan, 0.4)
+    fleet.ingest(packed(invalid, 1), 1.0)
+    v = fleet.vehicles[1]
+    assert v.sigma_at(1.0 + ACCURACY_STALE_S) == pytest.approx(0.5)
+    assert math.isnan(v.sigma_at(1.1 + ACCURACY_STALE_S))
+    valid = MAV.MAVLink_estimator_status_message(0, 0x3FF, 0, 0, 0, 0, 0, 0, 0.6, 0.8)
+    fleet.ingest(packed(valid, 1), 9.0)
+    assert v.sigma_at(9.0) == pytest.approx(1.0)
+
+
 def test_a_step_the_velocity_cannot_explain_is_a_glitch_dropped_counted_and_reported() -> None:
     fleet = placed_fleet((1,))
     v = fleet.vehicles[1]
@@ -226,6 +242,20 @@ def test_a_level_that_stays_is_accepted_once_the_kinematic_bound_covers_it() -> 
     assert all(accepted[first - 1 :])
     (event,) = fleet.drain_events()
     assert "LOCAL_POSITION_NED jumped 3.00 m" in event
+
+
+def test_small_home_steps_in_the_air_do_not_add_up() -> None:
+    fleet = placed_fleet((1,))
+    fleet.ingest(home(FRAME.lat_deg, FRAME.lon_deg, 584.0, (0.0, 0.0, 0.0)), 0.0)
+    fleet.ingest(
+        packed(MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_IN_AIR)), 1.0
+    )
+    for k in range(1, 11):  # 0.4 m a step, each under the tolerance: 4 m in all
+        fleet.ingest(home(FRAME.lat_deg, FRAME.lon_deg, 584.0 + 0.4 * k, (0.0, 0.0, -0.4 * k)),
+                     1.0 + k)  # fmt: skip
+    v = fleet.vehicles[1]
+    assert v.home_e7[2] == 584_000
+    assert v.home_local_ned == (0.0, 0.0, 0.0)
 
 
 def test_origin_and_home_are_frozen_in_the_air() -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from test_live_loop import scenario
-from vehicle_states import place, set_height, set_position
+from vehicle_states import ARDUPILOT_READY, place, set_height, set_position
 
 from groundstation.fleet import Fleet, VehicleState
 from groundstation.frames import MissionFrame
@@ -22,7 +22,6 @@ from protocols.mavlink.commands import CommandSender
 MAV = mavlink2
 GUIDED = 4
 ARMED = MAV.MAV_MODE_FLAG_SAFETY_ARMED
-READY = (0x5371FC2F, 0x52619C2F, 0x57719C2F, 0x33F)  # ArduCopter SITL's words, ready
 SIGMA = (0.3, 0.4)  # GPS h_acc, v_acc (m): 0.5 m in 3-D, so a pad is clear at 2.5 + 0.2 + 1.0
 
 
@@ -38,7 +37,9 @@ class Swarm:
         self.t = 0.0
         for sysid in (1, 2, 3):
             v = place(VehicleState(sysid, autopilot=MAV.MAV_AUTOPILOT_ARDUPILOTMEGA))
-            v.sensors_present, v.sensors_enabled, v.sensors_health, v.estimator_flags = READY
+            v.sensors_present, v.sensors_enabled, v.sensors_health, v.estimator_flags = (
+                ARDUPILOT_READY
+            )
             v.gps_accuracy_m = SIGMA
             v.params["GUID_TIMEOUT"] = 0.5
             v.landed_state = MAV.MAV_LANDED_STATE_ON_GROUND
@@ -51,6 +52,7 @@ class Swarm:
             self.t += 0.1
             for v in self.fleet.vehicles.values():
                 v.last_rx = v.position_at = self.t
+                v.msg_seen[MAV.MAVLINK_MSG_ID_GPS_RAW_INT] = self.t  # its accuracy keeps coming
             self.sup.step(self.t, self.fleet, self.sender, lambda _s: False)
             self.sender.poll(self.t)
 

@@ -19,7 +19,7 @@ from groundstation.loop import (
     Health,
     Mode,
     TickResult,
-    limit_domain,
+    limit_velocity,
     vehicle_step,
 )
 from groundstation.mission import Phase
@@ -343,5 +343,5 @@ def test_drift_is_reckoned_with_and_taken_off_what_is_sent(live) -> None:
     np.testing.assert_allclose(b.u_domain, c.u_domain, atol=1e-9)
     sent = frame.domain_from_vel_ned(b.vel_ned)
     limits = (sc.safety.max_speed, sc.safety.max_climb)
-    np.testing.assert_allclose(sent, limit_domain(b.u_domain - drift, *limits), atol=1e-9)
+    np.testing.assert_allclose(sent, limit_velocity(b.u_domain - drift, *limits), atol=1e-9)
     assert not np.allclose(a.vel_ned[1], b.vel_ned[1])

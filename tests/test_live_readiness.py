@@ -11,15 +11,13 @@ from __future__ import annotations
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from vehicle_states import place
+from vehicle_states import ARDUPILOT_READY, PX4_READY, place
 
 from groundstation.autopilots import PX4, ArduPilot
 from groundstation.autopilots.base import PLACEMENT
 from groundstation.fleet import VehicleState
 
 MAV = mavlink2
-PX4_READY = (0x0300402F, 0x0301402F, 0x1320C83F, 0x3FF)
-ARDUPILOT_READY = (0x5371FC2F, 0x52619C2F, 0x57719C2F, 0x33F)
 
 
 def state(words: tuple[int, int, int, int]) -> VehicleState:

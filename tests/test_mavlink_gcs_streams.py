@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.stats import LinkStats, RateMeter
-from protocols.mavlink.streams import StreamRequester
+from protocols.mavlink.streams import ATTEMPTS, StreamRequester
 
 MAV = mavlink2
 GPI, SYS = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MAV.MAVLINK_MSG_ID_SYS_STATUS
@@ -133,6 +133,21 @@ def test_a_wanted_message_much_faster_than_asked_is_asked_again() -> None:
     assert req.rates[GPI] == pytest.approx(50.0)
 
 
+def test_a_vehicle_that_acknowledges_and_stays_fast_is_asked_only_a_few_times() -> None:
+    req, sender, seen = setup()
+    counts = {GPI: 0, SYS: 0}
+    again = 0
+    for k in range(20):
+        now = 2.0 * k
+        seen[GPI] = seen[SYS] = now
+        req.poll(now, lambda m: seen.get(m, -math.inf), sender, counts)
+        sent = [m for m, _ in intervals(sender, now)]
+        again += sent.count(GPI) if k else 0  # the first is the initial request
+        counts[GPI] += 100  # 50 Hz, whatever it is told
+        counts[SYS] += 4
+    assert again == ATTEMPTS
+
+
 def test_unused_fast_streams_are_asked_to_stop_a_few_times_the_link_s_own_never() -> None:
     req, sender, seen = setup()
     counts = {GPI: 0, ATT: 0, IMU: 0, HB: 0}
@@ -147,7 +162,7 @@ def test_unused_fast_streams_are_asked_to_stop_a_few_times_the_link_s_own_never(
         counts[IMU] += 2
         counts[HB] += 2
         counts[GPI] += 20
-    assert stops == [ATT] * 3  # STOP_ATTEMPTS, retry_s apart; 1 Hz is below UNUSED_HZ
+    assert stops == [ATT] * 3  # ATTEMPTS, retry_s apart; 1 Hz is below UNUSED_HZ
     assert req.stopped == [ATT]
 
 

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation.position_track import ACCEL_BOUND_M_S2, MAX_GAP_S, PositionTrack
+from groundstation.position_track import (
+    ACCEL_BOUND_M_S2,
+    DRIFT_MAX_M_S,
+    DRIFT_TAU_S,
+    MAX_GAP_S,
+    PositionTrack,
+)
 
 A = ACCEL_BOUND_M_S2
 
@@ -106,3 +114,13 @@ def test_drift_is_the_motion_the_velocity_reports_do_not_explain() -> None:
         changing.check(0.1 * k, (0.0, east, -5.0), (0.0, 0.0, 0.0))
     assert 0.1 < changing.drift_spread < 0.4
     assert track.glitches == changing.glitches == 0
+
+
+def test_a_step_under_the_floor_is_a_jump_not_a_drift() -> None:
+    """An estimator reset of 0.45 m in one sample is accepted (under STEP_FLOOR_M) but must not
+    become a drift the loop steers against: 4.5 m/s for a tenth of a second."""
+    track = PositionTrack("x")
+    for k in range(20):
+        track.check(0.1 * k, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0))
+    assert track.check(2.0, (0.45, 0.0, -5.0), (0.0, 0.0, 0.0))
+    assert math.hypot(*track.drift) <= DRIFT_MAX_M_S * 0.1 / DRIFT_TAU_S + 1e-9

@@ -85,7 +85,7 @@ def test_px4_onboard_link_streams_its_defaults_until_asked_for_less() -> None:
     h = Harness(flavour="px4")
     h.run(1.0)
     # SITL, unasked (Hz): ATTITUDE 98.5, HIGHRES_IMU 49.2, ATTITUDE_QUATERNION 49.2,
-    # GLOBAL_POSITION_INT 49.2, LOCAL_POSITION_NED 29.5, ODOMETRY 29.5, ten at 9.8.
+    # GLOBAL_POSITION_INT 49.2, LOCAL_POSITION_NED 29.5, ODOMETRY 29.5, seven at 9.8.
     # The emulator's physics runs at 50 Hz, so ATTITUDE's 100 Hz is 50 here.
     sitl = {"HIGHRES_IMU": 49.2, "ATTITUDE_QUATERNION": 49.2, "GLOBAL_POSITION_INT": 49.2,
             "LOCAL_POSITION_NED": 29.5, "ODOMETRY": 29.5, "ALTITUDE": 9.8, "VFR_HUD": 9.9,

@@ -6,17 +6,15 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.autopilots.base import POSITION_MESSAGES
 from groundstation.fleet import VehicleState
 
 MAV = mavlink2
 #: EKF origin and home of the placed vehicle (1e-7 deg, mm AMSL): sim-vehicle's default origin.
 ORIGIN_E7 = (-353632620, 1491652370, 584000)
-PLACEMENT = (
-    MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
-    MAV.MAVLINK_MSG_ID_HOME_POSITION,
-)
+#: SYS_STATUS present, enabled, health and the estimator flags of each SITL when ready.
+PX4_READY = (0x0300402F, 0x0301402F, 0x1320C83F, 0x3FF)
+ARDUPILOT_READY = (0x5371FC2F, 0x52619C2F, 0x57719C2F, 0x33F)
 
 
 def place(v: VehicleState, *, height_m: float = 0.0, at: float = 0.0) -> VehicleState:
@@ -28,7 +26,7 @@ def place(v: VehicleState, *, height_m: float = 0.0, at: float = 0.0) -> Vehicle
     v.lat_e7, v.lon_e7 = ORIGIN_E7[:2]
     set_height(v, height_m)
     v.position_at = v.global_at = at
-    for msg_id in PLACEMENT:
+    for _, msg_id in POSITION_MESSAGES:
         v.msg_seen[msg_id] = at
     return v
 

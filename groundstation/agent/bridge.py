@@ -116,7 +116,8 @@ class ServiceBridge:
         if ids:
             snap = service.fleet.snapshot(service.clock.now(), ids)
             pos_enu = service.frame.enu_from_domain(snap.pos_domain)
-            clearance = service.loop.clearance(snap) * service.frame.scale_m
+            counted = service.loop.clearance(snap)  # None: uncertainty not counted
+            clearance = np.zeros(len(ids)) if counted is None else counted * service.frame.scale_m
             for sysid, pos, c in zip(ids, pos_enu, clearance.tolist(), strict=True):
                 v = service.fleet.vehicles[sysid]
                 vn, ve, vd = (a + w for a, w in zip(v.vel_ned_m_s, v.local_track.drift,

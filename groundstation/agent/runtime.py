@@ -48,6 +48,7 @@ from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
 from sim_vehicle.faults import Direction, LinkFaults, LinkShaper
 
 from ..config import Scenario
+from ..fleet import FleetSnapshot
 from ..fleet import VehicleState as FleetVehicle
 from ..frames import MissionFrame
 from ..loop import clearance_m
@@ -260,9 +261,9 @@ class Agent:
         pos = snap.pos_domain[0]
         known = bool(np.all(np.isfinite(pos)))
         control = coord.control()
-        clearance = self.clearance(vehicle)
+        clearance = self.clearance(snap)
         if control.send and known:
-            certain = not vehicle.sigma_m > cfg.max_position_error_m  # unknown (NaN) is capped
+            certain = not snap.sigma_m[0] > cfg.max_position_error_m  # unknown (NaN) is capped
             own_fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s) and certain
             step = self.controller.step(
                 pos, own_fresh, team, control.mode, control.target, control.descend,
@@ -292,11 +293,11 @@ class Agent:
                         mode, self.coordinator.phase.name.lower())  # fmt: skip
 
     # -- bus side -------------------------------------------------------------------------------
-    def clearance(self, vehicle: FleetVehicle) -> float:
-        """Its position clearance (m), as the central loop counts it (`loop.clearance_m`)."""
+    def clearance(self, snap: FleetSnapshot) -> float:
+        """Its position clearance (m) in its one-vehicle ``snap``, as the central loop counts it
+        (`loop.clearance_m`)."""
         cfg = self.config
-        sigma, spread = np.array([vehicle.sigma_m]), np.array([vehicle.local_track.drift_spread])
-        return float(clearance_m(sigma, spread, cfg.position_error_floor_m,
+        return float(clearance_m(snap.sigma_m, snap.drift_spread_m_s, cfg.position_error_floor_m,
                                  cfg.max_position_error_m, self.safety.alpha_gain)[0])  # fmt: skip
 
     def _publish(self, vehicle: FleetVehicle, pos_domain: np.ndarray, clearance: float) -> None:

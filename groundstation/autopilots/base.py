@@ -18,6 +18,7 @@ from typing import ClassVar
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ..fleet import VehicleState
+from ..frames import north_east_m
 
 MAV = mavlink2
 CommandSpec = tuple[int, tuple[float, ...]]  # (MAV_CMD, params)
@@ -30,14 +31,13 @@ PLACEMENT = (MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, MAV.MAVLINK_MSG_ID_HOME_POSIT
 #: Global and local solutions further apart than this (3-D, m) are a contradiction: not ready.
 #: PX4 SIH's global altitude jumps by 1.4 m, so the bound leaves room for that.
 AGREE_M = 3.0
-_PLACEMENT = (
+#: What a position needs before the vehicle is ready (`telemetry_problem`), by name and id.
+POSITION_MESSAGES = (
     ("LOCAL_POSITION_NED", MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     ("GLOBAL_POSITION_INT", MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
     ("GPS_GLOBAL_ORIGIN", MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
     ("HOME_POSITION", MAV.MAVLINK_MSG_ID_HOME_POSITION),
 )
-_EARTH_M = 6_371_000.0
-_E7_RAD = 1e-7 * math.pi / 180.0
 
 
 class LaunchStep(enum.Enum):
@@ -61,7 +61,7 @@ class Autopilot(ABC):
     #: EKF_STATUS_REPORT or ESTIMATOR_STATUS, and what health says while it lacks a position.
     estimator_msg_id: ClassVar[int]
     estimator_problem: ClassVar[str]
-    #: The message carrying the position accuracy it reports (`VehicleState.sigma_m`).
+    #: The message carrying the position accuracy it reports (`VehicleState.sigma_at`).
     accuracy_msg_id: ClassVar[int]
     #: Time constant of its response to a velocity command (s), as measured on its SITL.
     velocity_lag_s: ClassVar[float]
@@ -149,14 +149,12 @@ def telemetry_problem(state: VehicleState) -> str | None:
     place it, and a global solution that agrees with it within AGREE_M (their difference is
     computed in the origin's tangent plane: metres over tens of metres, exact to micrometres).
     """
-    missing = [name for name, msg_id in _PLACEMENT if state.seen(msg_id) == -math.inf]
+    missing = [name for name, msg_id in POSITION_MESSAGES if state.seen(msg_id) == -math.inf]
     if missing or not state.has_position:
         return f"no {', '.join(missing) or 'LOCAL_POSITION_NED'} yet"
     assert state.origin_e7 is not None
-    lat0, lon0, alt0 = state.origin_e7
-    north = (state.lat_e7 - lat0) * _E7_RAD * _EARTH_M
-    east = (state.lon_e7 - lon0) * _E7_RAD * _EARTH_M * math.cos(lat0 * _E7_RAD)
-    down = -(state.alt_mm - alt0) / 1000.0
+    north, east = north_east_m(state.origin_e7, state.lat_e7, state.lon_e7)
+    down = -(state.alt_mm - state.origin_e7[2]) / 1000.0
     x, y, z = state.local_ned
     apart = math.sqrt((north - x) ** 2 + (east - y) ** 2 + (down - z) ** 2)
     if apart > AGREE_M:

@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 GCS_SYSID = 255  # ArduPilot's SYSID_MYGCS default
 GCS_COMPID = mavlink2.MAV_COMP_ID_MISSIONPLANNER  # 190
 KINDS = ("udpin", "tcp", "udpout")
-# A whole swarm shares one udpin socket; PX4 streams some 300 msg/s per vehicle until told to
+# A whole swarm shares one udpin socket; PX4 streams about 400 msg/s per vehicle until told to
 # stop, which outruns the kernel's default buffer (about 200 datagrams) in one slow loop turn.
 # The kernel caps this at net.core.rmem_max.
 UDP_RECEIVE_BUFFER = 4 << 20

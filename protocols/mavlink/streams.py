@@ -3,11 +3,11 @@
 Default rates are never assumed, in either direction:
 - every message the ground station needs is requested with MAV_CMD_SET_MESSAGE_INTERVAL once at
   the start, whether it arrives or not (PX4's onboard link sends GLOBAL_POSITION_INT at 50 Hz
-  unasked), requested again while it does not arrive, and again while it arrives at more than
-  TOO_FAST times its rate;
+  unasked), requested again while it does not arrive, and again (ATTEMPTS times) while it
+  arrives at more than TOO_FAST times its rate;
 - a message it does not use that arrives faster than UNUSED_HZ is asked to stop (interval −1):
-  PX4's onboard defaults are some 250 messages/s per vehicle (ATTITUDE 100 Hz, HIGHRES_IMU 50 Hz),
-  60 000 messages/s into the service at 250 vehicles. The link's own messages (KEEP) never are.
+  PX4's onboard defaults are about 400 messages/s per vehicle (ATTITUDE 100 Hz, HIGHRES_IMU 50 Hz),
+  100 000 messages/s into the service at 250 vehicles. The link's own messages (KEEP) never are.
 A message whose SET_MESSAGE_INTERVAL is refused or never answered falls back to
 REQUEST_DATA_STREAM for the stream group that carries it (older ArduPilot, some companions).
 Messages sent on change only (``once``: PX4's GPS_GLOBAL_ORIGIN stream sends only when the
@@ -37,8 +37,9 @@ RATE_WINDOW_S = 2.0
 TOO_FAST = 2.0
 #: A message nobody asked for, arriving faster than this (Hz), is asked to stop.
 UNUSED_HZ = 2.0
-#: Asking one message to stop is tried this often, then left alone (a vehicle may refuse).
-STOP_ATTEMPTS = 3
+#: Asking one message to stop, or a wanted one to slow down, is tried this often, then left
+#: alone (a vehicle may acknowledge and not comply).
+ATTEMPTS = 3
 #: Never asked to stop: the link's heartbeat and the replies of the protocols in use.
 KEEP = frozenset({
     MAV.MAVLINK_MSG_ID_HEARTBEAT, MAV.MAVLINK_MSG_ID_STATUSTEXT, MAV.MAVLINK_MSG_ID_COMMAND_ACK,
@@ -56,6 +57,7 @@ class _Wanted:
     fallback: bool = False
     requested_at: float = -1e18
     command: Command | None = None
+    slowdowns: int = 0  # requests sent because it arrived too fast
 
 
 @dataclass
@@ -113,6 +115,8 @@ class StreamRequester:
                 wanted.command = None
             if now - wanted.requested_at < self.retry_s:
                 continue
+            if self._requested(wanted) and self._arriving(wanted, last_seen(msg_id), now):
+                wanted.slowdowns += 1  # asked again because it arrives too fast
             wanted.requested_at = now
             if wanted.fallback:
                 assert wanted.stream_id is not None
@@ -171,7 +175,7 @@ class StreamRequester:
             ):
                 continue
             unused = self._unused.setdefault(msg_id, _Unused())
-            if unused.attempts >= STOP_ATTEMPTS or now - unused.requested_at < self.retry_s:
+            if unused.attempts >= ATTEMPTS or now - unused.requested_at < self.retry_s:
                 continue
             unused.attempts += 1
             unused.requested_at = now
@@ -200,11 +204,13 @@ class StreamRequester:
         return wanted.requested_at > -1e18
 
     def _settled(self, msg_id: int, wanted: _Wanted, seen_at: float, now: float) -> bool:
-        """Arriving, and not much faster than asked (a data-stream group's rate is coarse)."""
+        """Arriving, and not much faster than asked (a data-stream group's rate is coarse), or
+        asked ATTEMPTS times to slow down."""
         if not self._arriving(wanted, seen_at, now):
             return False
         rate = self.rates.get(msg_id)
-        return wanted.fallback or rate is None or rate <= TOO_FAST * wanted.rate_hz + 1.0
+        fast = rate is not None and rate > TOO_FAST * wanted.rate_hz + 1.0
+        return wanted.fallback or not fast or wanted.slowdowns >= ATTEMPTS
 
     @staticmethod
     def _arriving(wanted: _Wanted, seen_at: float, now: float) -> bool:

@@ -151,7 +151,7 @@ class EstimatorState:
     gps_glitch: bool
     pos_variance: float
     #: 1-sigma (horizontal, vertical) accuracy of the estimate, metres (inf without one).
-    accuracy_m: tuple[float, float] = (float("inf"), float("inf"))
+    accuracy_m: tuple[float, float]
 
 
 #: Capabilities both autopilots report; each adds its PARAM_VALUE encoding.
