@@ -252,8 +252,9 @@ class Supervisor(StartPause):
 
     # -- launch from shared ground ------------------------------------------------------------
     def _pad_view(self, snap: FleetSnapshot) -> _PadView:
-        launching = [(life := self.lifecycles.get(int(s))) is not None
-                     and life.phase is Phase.LAUNCHING for s in snap.sysids]  # fmt: skip
+        launching = np.array([(life := self.lifecycles.get(int(s))) is not None
+                              and life.phase is Phase.LAUNCHING for s in snap.sysids],
+                             dtype=bool)  # fmt: skip
         placed = np.all(np.isfinite(snap.pos_domain), axis=1)
         return _PadView(snap.sysids.tolist(), snap.index(), snap.pos_domain,
                         self._clearance(snap), (snap.airborne | launching) & placed)  # fmt: skip

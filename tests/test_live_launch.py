@@ -142,3 +142,12 @@ def test_pads_apart_launch_together() -> None:
     s.tick(3)
     assert all(s.phase(k) is Phase.LAUNCHING for k in (1, 2, 3))
     assert s.sup.pads[3] == pytest.approx([1.2, 0.0, 0.0], abs=1e-3)  # domain units
+
+
+def test_a_started_mission_with_no_vehicle_heard_yet_waits() -> None:
+    sc = scenario({"vehicles": ["tcp:127.0.0.1:1"] * 3})
+    fleet = Fleet(MissionFrame(*sc.mission.origin, sc.mission.scale))
+    sup = Supervisor(sc.mission, sc.positions, 0.0, sc.safety)
+    sup.started = True
+    assert sup.step(0.1, fleet, CommandSender(own_sysid=255), lambda _s: False) == []
+    assert sup.phase is SwarmPhase.WAITING
