@@ -16,6 +16,7 @@ BENCHMARKS = (
     "sim_vehicle_bench",
     "live_ingest",
     "live_loop",
+    "launch_check",
     "bus_bench",
     "agent_ingest",
 )
