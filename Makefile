@@ -19,6 +19,7 @@ test: $(BIN)/groundstation
 lint: $(BIN)/groundstation
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
 
 bench: $(BIN)/groundstation
 	$(BIN)/python -m bench

@@ -19,6 +19,7 @@ BENCHMARKS = (
     "launch_check",
     "bus_bench",
     "agent_ingest",
+    "eval_cli",
 )
 
 

@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.config import load_scenario
-from groundstation.fleet import Fleet
-from groundstation.frames import MissionFrame
-from groundstation.mission import Phase
-from groundstation.supervisor import Supervisor
+from groundstation.config.scenario import load_scenario
+from groundstation.live.supervisor import Supervisor
+from groundstation.vehicles.fleet import Fleet
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.lifecycle import Phase
 from protocols.mavlink.commands import CommandSender
 
 MAV = mavlink2

@@ -33,9 +33,9 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.fleet import Fleet
-from groundstation.frames import MissionFrame
-from groundstation.network import Network
+from groundstation.vehicles.fleet import Fleet
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.network import Network
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.link import UDP_RECEIVE_BUFFER, Endpoint, UdpServerLink
 
@@ -102,9 +102,19 @@ def new_network() -> Network:
     return Network(Fleet(MissionFrame(*ORIGIN, 10.0)), CommandSender(own_sysid=255))
 
 
+def receiver(network: Network):
+    """What the live adapter gives a link: the network's input, then its events drained."""
+
+    def on_messages(link, source, messages, now) -> None:
+        network.on_messages(link, source, messages, now)
+        network.events.drain()
+
+    return on_messages
+
+
 async def ours_in_memory(frames: list[tuple[int, bytes]], vehicles: int) -> tuple[int, float]:
     network = new_network()
-    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), network.on_messages)
+    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network))
     await link.start()
     assert link.udp is not None
     receive = link.udp.datagram_received
@@ -131,7 +141,7 @@ def mavutil_in_memory(frames: list[tuple[int, bytes]], workdir: Path) -> tuple[i
 
 async def ours(frames_file: Path, total: int, vehicles: int, rate: float) -> tuple[int, float]:
     network = new_network()
-    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), network.on_messages)
+    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network))
     await link.start()
     assert link.udp is not None
     sender = start_sender(frames_file, link.local_address[1], vehicles, rate)

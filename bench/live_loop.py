@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.config import load_scenario
-from groundstation.service import MissionService, ServiceOptions
-from groundstation.supervisor import SwarmPhase
+from groundstation.config.scenario import load_scenario
+from groundstation.live.service import MissionService, ServiceOptions
+from groundstation.live.supervisor import SwarmPhase
 
 ORIGIN = (-35.363262, 149.165237, 584.0)
 SPACING_M = 15.0  # homes this far apart: about 6 overlapping neighbours each in coverage
@@ -103,7 +103,7 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
         stats = service.stats
         k0, over0, sent0 = len(stats.latency_ms), stats.overruns, stats.setpoints_sent
         late0 = stats.deadline_ticks
-        rx0 = sum(s.frames_in for s in service.link_stats.values())
+        rx0 = sum(s.frames_in for s in service.network.link_stats.values())
         t0, c0 = time.perf_counter(), cpu_s()
         fresh_min = n
         while time.perf_counter() - t0 < window_s:
@@ -113,7 +113,7 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
         elapsed, cpu = time.perf_counter() - t0, cpu_s() - c0
         latency = np.array(stats.latency_ms[k0:])
         compute = np.array(stats.compute_ms[k0:])
-        rx = sum(s.frames_in for s in service.link_stats.values()) - rx0
+        rx = sum(s.frames_in for s in service.network.link_stats.values()) - rx0
         return {
             "N": n,
             "ticks_per_s": len(latency) / elapsed,

@@ -9,8 +9,8 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-from . import commands
-from .configtable import ConfigError
+from groundstation import commands
+from protocols.tables import ConfigError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -18,9 +18,10 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from groundstation.configtable import ConfigError
+from protocols.link_faults import LinkFaults
+from protocols.tables import ConfigError
 from sim_vehicle.config import GCS_FAILSAFE_ACTIONS, LAYOUTS, SwarmConfig
-from sim_vehicle.faults import FaultEvent, FaultKind, LinkFaults
+from sim_vehicle.faults import FaultEvent, FaultKind
 from sim_vehicle.flavours import FLAVOURS
 from sim_vehicle.server import Swarm
 

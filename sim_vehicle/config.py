@@ -7,8 +7,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from groundstation.configtable import ConfigError, check_number
-from sim_vehicle.faults import FaultEvent, LinkFaults
+from protocols.link_faults import LinkFaults
+from protocols.tables import ConfigError, check_number
+from sim_vehicle.faults import FaultEvent
 from sim_vehicle.flavours import FLAVOURS
 
 #: ArduPilot SITL's default location (CMAC, Canberra): lat, lon (deg), alt AMSL (m).

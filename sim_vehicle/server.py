@@ -25,10 +25,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocols.clock import MissionClock
+from protocols.link_faults import Direction, LinkFaults, LinkShaper
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage, Packer
 from protocols.mavlink.transport import Address, Peer, StreamServer, UdpEndpoint
 from sim_vehicle.config import SwarmConfig
-from sim_vehicle.faults import Direction, FaultEvent, FaultKind, GpsFault, LinkFaults, LinkShaper
+from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault
 from sim_vehicle.fleet import Fleet
 from sim_vehicle.vehicle import Vehicle, VehicleTruth
 
@@ -36,21 +38,6 @@ log = logging.getLogger(__name__)
 
 #: Physics steps run back to back before the loop yields to I/O.
 _MAX_STEPS_PER_WAKE = 50
-
-
-class SimClock:
-    """Simulated seconds since start: wall time on the event loop's clock times ``speedup``."""
-
-    def __init__(self, speedup: float) -> None:
-        self.speedup = speedup
-        self._loop = asyncio.get_running_loop()
-        self._t0 = self._loop.time()
-
-    def now(self) -> float:
-        return (self._loop.time() - self._t0) * self.speedup
-
-    def wall_s(self, sim_s: float) -> float:
-        return sim_s / self.speedup
 
 
 @dataclass(frozen=True)
@@ -72,7 +59,7 @@ class _DelayLine:
     The shaper hands out non-decreasing release times per direction, so first in is first due.
     """
 
-    def __init__(self, clock: SimClock) -> None:
+    def __init__(self, clock: MissionClock) -> None:
         self._clock = clock
         self._queue: deque[tuple[float, Callable[..., None], tuple[object, ...]]] = deque()
         self._timer: asyncio.TimerHandle | None = None
@@ -83,8 +70,8 @@ class _DelayLine:
             self._arm()
 
     def _arm(self) -> None:
-        delay = self._clock.wall_s(self._queue[0][0] - self._clock.now())
-        self._timer = asyncio.get_running_loop().call_later(max(0.0, delay), self._fire)
+        delay = self._clock.delay_to(self._queue[0][0])
+        self._timer = asyncio.get_running_loop().call_later(delay, self._fire)
 
     def _fire(self) -> None:
         self._timer = None
@@ -203,7 +190,7 @@ class Swarm:
         self._timer_seq = itertools.count()
         self._tick_waiters: list[asyncio.Future[None]] = []
         self._task: asyncio.Task[None] | None = None
-        self.clock: SimClock
+        self.clock: MissionClock
         self.fleet: Fleet
 
     async def __aenter__(self) -> Swarm:
@@ -215,7 +202,7 @@ class Swarm:
 
     async def start(self) -> None:
         cfg = self.config
-        self.clock = SimClock(cfg.speedup)
+        self.clock = MissionClock(cfg.speedup)
         # SITL waits for a client on its TCP port; a vehicle on a radio network (udp_out) boots.
         self.fleet = Fleet(cfg, wait_for_client=cfg.udp_out is None)
         fault_rngs = self.fleet.fault_seed.spawn(cfg.count)
@@ -421,4 +408,4 @@ class Swarm:
             for fut in waiters:
                 if not fut.done():
                     fut.set_result(None)
-            await asyncio.sleep(max(0.0, self.clock.wall_s(fleet.time_s + dt - self.clock.now())))
+            await self.clock.sleep_until(fleet.time_s + dt)

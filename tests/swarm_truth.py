@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from groundstation.frames import MissionFrame
+from groundstation.vehicles.frames import MissionFrame
 from sim_vehicle.server import Swarm
 
 

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.agent.runtime import target_sysid
 from groundstation.cli import main
+from protocols.bus.query import target_sysid
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 

@@ -8,14 +8,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from groundstation.agent.config import AgentConfig
 from groundstation.agent.controller import AgentController
 from groundstation.agent.neighbours import NeighbourView
-from groundstation.fleet import FleetSnapshot
-from groundstation.frames import MissionFrame
-from groundstation.live import load_live
-from groundstation.loop import STAGE_GAIN, ControlLoop, Mode
+from groundstation.config.agent import AgentConfig
+from groundstation.config.live import load_live
+from groundstation.live.loop import ControlLoop
 from groundstation.safety import FilterStatus
+from groundstation.vehicles.control import STAGE_GAIN, Mode
+from groundstation.vehicles.fleet import FleetSnapshot
+from groundstation.vehicles.frames import MissionFrame
 from protocols.bus.payload import Phase
 
 PERIOD = 0.1

@@ -16,12 +16,12 @@ from vehicle_states import place, set_height
 from groundstation.agent.controller import AgentStep
 from groundstation.agent.coordinator import LINGER_S, AgentCoordinator
 from groundstation.agent.neighbours import NeighbourView
-from groundstation.fleet import VehicleState
-from groundstation.live import load_live
-from groundstation.loop import Mode
-from groundstation.mission import SETPOINT_TIMEOUT_S
-from groundstation.mission import Phase as LifePhase
+from groundstation.config.live import load_live
 from groundstation.safety import FilterStatus
+from groundstation.vehicles.control import Mode
+from groundstation.vehicles.fleet import VehicleState
+from groundstation.vehicles.lifecycle import SETPOINT_TIMEOUT_S
+from groundstation.vehicles.lifecycle import Phase as LifePhase
 from protocols.bus.payload import Flag, Phase
 from protocols.mavlink.commands import CommandSender
 
@@ -116,7 +116,7 @@ def test_a_late_agent_starts_when_the_team_is_on_its_way(mission):
     coord.attach(v, 0.0)
     coord.step(0.1, v, team([Phase.TAKING_OFF, Phase.IDLE]), sender)
     assert coord.started
-    assert any("on its way" in e for e in coord.events)
+    assert any("on its way" in e.text for e in coord.events)
     # A stale teammate (age beyond stale_after_s) is no evidence.
     late = AgentCoordinator(dataclasses.replace(mission, autostart=False), 0, np.zeros(3), 0.0,
                             z_floor=0.2)  # fmt: skip
@@ -163,7 +163,7 @@ def test_the_airborne_barrier_has_a_deadline(mission):
     assert coord.phase is Phase.AIRBORNE
     coord.step(now + mission.healthy_timeout_s + 1.0, v, team([]), sender)
     assert coord.phase is Phase.STAGING
-    assert any("without them" in e for e in coord.events)
+    assert any("without them" in e.text for e in coord.events)
 
 
 def test_a_restarted_agent_joins_a_covering_team_directly(mission):
@@ -171,7 +171,7 @@ def test_a_restarted_agent_joins_a_covering_team_directly(mission):
     assert coord.started  # adopted while flying
     coord.step(now + 0.1, v, team([Phase.COVERING] * 4), sender)
     assert coord.phase is Phase.COVERING
-    assert any("joining" in e for e in coord.events)
+    assert any("joining" in e.text for e in coord.events)
 
 
 def covering(mission):

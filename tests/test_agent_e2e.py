@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import csv
 import json
 import logging
 import os
@@ -28,14 +29,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 from swarm_truth import closest_flying_pair
 
-from groundstation.config import load_scenario
+from groundstation.config.live import load_live
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
-from groundstation.frames import MissionFrame
-from groundstation.live import load_live
+from groundstation.offline.simulate import FilteredVelocity, simulate
 from groundstation.safety import SafetyFilter
-from groundstation.simulate import FilteredVelocity, simulate
+from groundstation.vehicles.frames import MissionFrame
 from protocols.bus import keys
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Phase, VehicleState
@@ -326,6 +328,32 @@ async def test_five_agents_reproduce_the_central_result(tmp_path: Path, referenc
             assert not truth.flying
         for sysid, status in t.dash.statuses.items():
             assert status["neighbours"]["malformed"] == 0, (sysid, status)
+        for i in range(COUNT):
+            _check_run_folder(t.workdir / f"agent{i}-0", t.sysid(i))
+
+
+def _check_run_folder(run: Path, sysid: int) -> None:
+    """An agent that exited cleanly left its whole flight in its run folder: every frame in the
+    tlog, its vehicle's state per tick from launch to landed, its setpoints and metrics."""
+    tlog = mavutil.mavlink_connection(str(run / "telemetry.tlog"))
+    kinds: dict[str, int] = {}
+    while (msg := tlog.recv_match()) is not None:
+        if msg.get_srcSystem() == sysid or msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            kinds[msg.get_type()] = kinds.get(msg.get_type(), 0) + 1
+    tlog.close()
+    assert kinds.get("LOCAL_POSITION_NED", 0) > 100, (run, kinds)
+    assert kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) > 100, (run, kinds)
+    assert "COMMAND_ACK" in kinds, (run, kinds)
+    with (run / "states.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) > 100, run
+    assert {int(r["sysid"]) for r in rows} == {sysid}
+    phases = [r["phase"] for r in rows]
+    assert "airborne" in phases, sorted(set(phases))
+    assert phases[-1] == "landed", phases[-5:]
+    for name in ("setpoints.csv", "metrics.csv"):
+        with (run / name).open() as f:
+            assert sum(1 for _ in f) > 100, (run, name)
 
 
 def _coverage_of(t: Team, indices: list[int]) -> float:

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from groundstation.agent.neighbours import NeighbourTable, StampClock
-from protocols.bus.payload import Flag, Phase, VehicleState
+from groundstation.agent.neighbours import NeighbourTable
+from protocols.bus.payload import Flag, Phase, StampClock, VehicleState
 
 UNIX0 = 1_765_000_000_000_000_000
 
@@ -45,7 +45,7 @@ def test_a_restarted_sender_is_accepted_and_its_old_boot_cannot_undo_it():
     assert t.ingest(state(boot=7, seq=901, stamp_s=1.1).encode(), 5.1) is None  # late, old boot
     assert t.entries[2].state.boot_id == 8
     assert (t.counters.restarts, t.counters.old_boot) == (1, 1)
-    assert any("restarted" in e for e in t.events)
+    assert any("restarted" in e.text for e in t.events)
 
 
 def test_age_counts_from_the_older_of_receipt_and_stamp():

@@ -12,12 +12,12 @@ import uuid
 import numpy as np
 import pytest
 
-from groundstation.configtable import ConfigError, Table
 from protocols.bus import keys
 from protocols.bus.config import parse_bus
 from protocols.bus.payload import STATE_SIZE, Flag, PayloadError, Phase, VehicleState
 from protocols.bus.query import answered, collect
 from protocols.bus.session import BusConfig, open_session
+from protocols.tables import ConfigError, Table
 
 
 def free_tcp_port() -> int:

@@ -11,7 +11,8 @@ import pytest
 from scipy.special import ndtr
 
 from groundstation.cli import main
-from groundstation.config import load_scenario
+from groundstation.commands.eval import to_json
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
@@ -138,3 +139,45 @@ def test_boundary_centroid_is_null_without_a_boundary(
     assert centroids[2] == state.boundary_centroid[2].tolist()
     assert doc["robots"][1]["boundary_mass"] == 0.0
     assert doc["robots"][1]["gradient"][:2] == [0.0, 0.0]
+
+
+def test_json_layout_keeps_flat_arrays_on_one_line() -> None:
+    robot = {
+        "id": 0,
+        "position": [1.0, -2e-07, 3],
+        "c": None,
+        "grid": [[1, 2], []],
+        "s": "on",
+    }
+    doc = {"H": 0.5, "robots": [robot], "e": [], "f": {}}
+    assert to_json(doc) == (
+        "{\n"
+        '  "H": 0.5,\n'
+        '  "robots": [\n'
+        "    {\n"
+        '      "id": 0,\n'
+        '      "position": [1.0, -2e-07, 3],\n'
+        '      "c": null,\n'
+        '      "grid": [\n'
+        "        [1, 2],\n"
+        "        []\n"
+        "      ],\n"
+        '      "s": "on"\n'
+        "    }\n"
+        "  ],\n"
+        '  "e": [],\n'
+        '  "f": {}\n'
+        "}"
+    )
+    assert json.loads(to_json(doc)) == doc
+
+
+@pytest.mark.parametrize("bad", [math.nan, [1.0, math.inf], {"x": [math.nan]}])
+def test_json_refuses_non_finite_numbers(bad: object) -> None:
+    with pytest.raises(ValueError, match="JSON compliant"):
+        to_json(bad)
+
+
+def test_json_refuses_a_string_that_looks_like_its_placeholder() -> None:
+    with pytest.raises(ValueError, match="may not start"):
+        to_json({"s": "\x00@0"})

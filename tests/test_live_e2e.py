@@ -23,17 +23,17 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from swarm_truth import closest_flying_pair
 
-from groundstation.frames import MissionFrame
-from groundstation.live import load_live
-from groundstation.live_plots import plot_run
-from groundstation.mission import Phase
+from groundstation.config.live import load_live
+from groundstation.live.figures import plot_run
+from groundstation.live.service import MissionService, ServiceOptions
+from groundstation.live.supervisor import SwarmPhase
+from groundstation.offline.simulate import FilteredVelocity, simulate
 from groundstation.safety import SafetyFilter
-from groundstation.service import MissionService, ServiceOptions
-from groundstation.simulate import FilteredVelocity, simulate
-from groundstation.supervisor import SwarmPhase
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.lifecycle import Phase
+from protocols.link_faults import LinkFaults
 from protocols.mavlink.link import Endpoint
 from sim_vehicle.config import SwarmConfig
-from sim_vehicle.faults import LinkFaults
 from sim_vehicle.server import Swarm
 
 # "flights": one at a time (the loadgroup note in pyproject.toml)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.fleet import ACCURACY_STALE_S, Fleet
-from groundstation.frames import MissionFrame
+from groundstation.vehicles.fleet import ACCURACY_STALE_S, Fleet
+from groundstation.vehicles.frames import MissionFrame
 
 MAV = mavlink2
 FRAME = MissionFrame(-35.363262, 149.165237, 584.0, scale_m=10.0)
@@ -222,7 +222,7 @@ def test_a_step_the_velocity_cannot_explain_is_a_glitch_dropped_counted_and_repo
     assert fleet.glitches == 1
     assert v.rejected == 1
     (event,) = fleet.drain_events()
-    assert event.startswith("vehicle 1: LOCAL_POSITION_NED jumped 1.30 m")
+    assert event.text.startswith("vehicle 1: LOCAL_POSITION_NED jumped 1.30 m")
     assert fleet.drain_events() == []
 
 
@@ -241,7 +241,7 @@ def test_a_level_that_stays_is_accepted_once_the_kinematic_bound_covers_it() -> 
     assert v.local_track.glitches == 14
     assert all(accepted[first - 1 :])
     (event,) = fleet.drain_events()
-    assert "LOCAL_POSITION_NED jumped 3.00 m" in event
+    assert "LOCAL_POSITION_NED jumped 3.00 m" in event.text
 
 
 def test_small_home_steps_in_the_air_do_not_add_up() -> None:
@@ -272,7 +272,7 @@ def test_origin_and_home_are_frozen_in_the_air() -> None:
     assert v.home_e7[0] == int(FRAME.lat_deg * 1e7)
     fleet.ingest(home(moved_lat, FRAME.lon_deg, 585.2, (0.0, 0.0, -1.2)), 2.5)  # PX4 does
     assert v.rejected == 3
-    assert fleet.drain_events() == [
+    assert [e.text for e in fleet.drain_events()] == [
         "vehicle 1: GPS_GLOBAL_ORIGIN moved 11.1 m in the air: the one from before takeoff is "
         "kept for this flight",
         "vehicle 1: HOME_POSITION moved 11.1 m in the air: the one from before takeoff is kept "

@@ -12,11 +12,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from test_live_loop import scenario
 from vehicle_states import ARDUPILOT_READY, place, set_height, set_position
 
-from groundstation.fleet import Fleet, VehicleState
-from groundstation.frames import MissionFrame
-from groundstation.loop import Mode
-from groundstation.mission import Phase
-from groundstation.supervisor import Supervisor, SwarmPhase
+from groundstation.live.supervisor import Supervisor, SwarmPhase
+from groundstation.vehicles.control import Mode
+from groundstation.vehicles.fleet import Fleet, VehicleState
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.lifecycle import Phase
 from protocols.mavlink.commands import CommandSender
 
 MAV = mavlink2
@@ -74,7 +74,7 @@ def test_one_pad_launches_one_at_a_time_each_flying_off_first() -> None:
     s = Swarm()
     s.tick(3)
     assert [s.phase(k) for k in (1, 2, 3)] == [Phase.LAUNCHING, Phase.READY, Phase.READY]
-    waits = [e for e in s.sup.events if "waits to launch" in e]
+    waits = [e.text for e in s.sup.events if "waits to launch" in e.text]
     assert waits == [
         "vehicle 2 waits to launch: vehicle 1 is 0.0 m from its pad (clear at 3.7 m)",
         "vehicle 3 waits to launch: vehicle 1 is 0.0 m from its pad (clear at 3.7 m)",

@@ -11,9 +11,9 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from vehicle_states import place, set_height
 
-from groundstation.autopilots import PX4, ArduPilot, LaunchStep
-from groundstation.fleet import VehicleState
-from groundstation.mission import LifecycleTimeouts, Phase, VehicleLifecycle
+from groundstation.vehicles.autopilots import PX4, ArduPilot, LaunchStep
+from groundstation.vehicles.fleet import VehicleState
+from groundstation.vehicles.lifecycle import LifecycleTimeouts, Phase, VehicleLifecycle
 from protocols.mavlink.commands import CommandSender
 
 MAV = mavlink2
@@ -187,7 +187,7 @@ def test_arm_refused_until_the_deadline_fails_clearly() -> None:
     assert "Hardware safety switch" in h.life.failure
     arms = [c for c in h.commands if c[0] == MAV.MAV_CMD_COMPONENT_ARM_DISARM]
     assert 4 <= len(arms) <= 6  # once per RETRY_S
-    assert any("FAILED: arm refused" in e for e in h.life.events)
+    assert any("FAILED: arm refused" in e.text for e in h.life.events)
 
 
 def test_leaving_guided_in_flight_re_engages_and_failsafe_modes_are_respected() -> None:

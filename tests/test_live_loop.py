@@ -9,22 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.config import parse_scenario
-from groundstation.configtable import ConfigError
+from groundstation.config.scenario import parse_scenario
 from groundstation.coverage.engine import evaluate
-from groundstation.fleet import FleetSnapshot
-from groundstation.frames import MissionFrame
-from groundstation.loop import (
-    ControlLoop,
-    Health,
-    Mode,
-    TickResult,
-    limit_velocity,
-    vehicle_step,
-)
-from groundstation.mission import Phase
-from groundstation.supervisor import Supervisor, SwarmPhase
+from groundstation.live.loop import ControlLoop, TickResult, vehicle_step
+from groundstation.live.supervisor import Supervisor, SwarmPhase
+from groundstation.vehicles.control import Health, Mode, limit_velocity
+from groundstation.vehicles.fleet import FleetSnapshot
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.lifecycle import Phase
 from protocols.mavlink.commands import CommandSender
+from protocols.tables import ConfigError
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 
@@ -165,8 +159,8 @@ def test_supervisor_operator_commands_and_managed_landing() -> None:
     assert sup.command("land 9", 0.0, sender).startswith("error: no vehicle")
     assert sup.command("fly", 0.0, sender).startswith("error: commands are")
     assert sup.command("pause now", 0.0, sender) == "error: pause takes no argument"
-    from groundstation.autopilots import ArduPilot
-    from groundstation.fleet import VehicleState
+    from groundstation.vehicles.autopilots import ArduPilot
+    from groundstation.vehicles.fleet import VehicleState
 
     v = VehicleState(4, autopilot=3)
     sup.discovered(v, 0, 0.0)
@@ -257,7 +251,7 @@ def test_lost_airborne_and_uncontrolled_vehicles_are_obstacles(live) -> None:
 
 
 def test_live_missions_refuse_the_filter_off(tmp_path: Path) -> None:
-    from groundstation.live import load_live
+    from groundstation.config.live import load_live
 
     text = SCENARIO.read_text().replace('mode = "decentralized"', 'mode = "off"')
     path = tmp_path / "off.toml"
@@ -300,7 +294,7 @@ def test_each_vehicle_s_reported_uncertainty_is_its_clearance_and_too_much_holds
 def test_coverage_converges_on_a_plateau_of_h_when_speeds_stay_up() -> None:
     """Estimates that wander (PX4 SITL's moved metres in 20 s) keep the filtered speeds above
     converge_speed at the optimum; H stops improving, and that ends the coverage too."""
-    from groundstation.supervisor import HPlateau
+    from groundstation.live.supervisor import HPlateau
 
     sc = scenario()
     sup = Supervisor(sc.mission, sc.positions, 0.0, sc.safety)  # fmt: skip
@@ -320,7 +314,7 @@ def test_coverage_converges_on_a_plateau_of_h_when_speeds_stay_up() -> None:
     # The relative rise over 30 s, with the means taken 2.5 s before each end, is about
     # e^(−(t − 32.5)/8)·(1 − e^(−30/8)): below 0.1 % once t > 32.5 + 8·ln(977) = 87.5 s.
     assert 87.5 < converged < 92.0, converged
-    assert "H improved" in next(e for e in sup.events if e.startswith("converged"))
+    assert "H improved" in next(e.text for e in sup.events if e.text.startswith("converged"))
     plateau = HPlateau(30.0)
     assert plateau.gain(0.0, 1.0) is None  # needs a full window
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 from test_live_e2e import SPEEDUP, coverage_time, event_time, final_coverage, fly
 
-from groundstation.service import MissionService
-from groundstation.supervisor import SwarmPhase
+from groundstation.live.service import MissionService
+from groundstation.live.supervisor import SwarmPhase
 from sim_vehicle.server import Swarm
 
 # "flights": one at a time (the loadgroup note in pyproject.toml)

@@ -13,9 +13,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from vehicle_states import ARDUPILOT_READY, PX4_READY, place
 
-from groundstation.autopilots import PX4, ArduPilot
-from groundstation.autopilots.base import PLACEMENT
-from groundstation.fleet import VehicleState
+from groundstation.vehicles.autopilots import PX4, ArduPilot
+from groundstation.vehicles.autopilots.base import PLACEMENT
+from groundstation.vehicles.fleet import VehicleState
 
 MAV = mavlink2
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation.position_track import (
+from groundstation.vehicles.position_track import (
     ACCEL_BOUND_M_S2,
     DRIFT_MAX_M_S,
     DRIFT_TAU_S,
@@ -81,11 +81,11 @@ def test_a_toggling_level_keeps_being_filtered_and_ends_in_one_report_each_way()
     assert accepted_high == 0  # the other level never reached the fleet
     assert track.glitches > 50
     assert track.glitching
-    assert len(track.reports) == 1
+    assert len(track.events) == 1
     for k in range(300, 360):  # then smooth for 6 s: the episode ends
         track.check(0.1 * k, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
     assert not track.glitching
-    assert track.reports[-1].startswith("GLOBAL_POSITION_INT consistent again")
+    assert list(track.events)[-1].text.startswith("GLOBAL_POSITION_INT consistent again")
 
 
 def test_a_reboot_or_a_long_silence_restarts_the_track() -> None:

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.config import load_scenario
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
+from groundstation.offline.simulate import FilteredVelocity, simulate
 from groundstation.safety import FilterStatus, SafetyConfig, SafetyFilter
-from groundstation.simulate import FilteredVelocity, simulate
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 SCENARIO = load_scenario(PAPER)

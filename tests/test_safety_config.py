@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 
 from groundstation.cli import main
-from groundstation.config import load_scenario
-from groundstation.configtable import ConfigError, Table
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.domain import Rect
 from groundstation.safety import DEFAULTS, SafetyConfig, parse_safety
+from protocols.tables import ConfigError, Table
 
 BASE = """
 [domain]

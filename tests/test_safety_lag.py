@@ -4,7 +4,7 @@ The filter's barrier assumes ẋ = u. The emulator's ArduCopter follows u with a
 (τ = 0.7 s), its PX4 with 0.6 s, under their acceleration limits (as each autopilot's default
 parameters set them), and the ground station sees positions up to one control period old.
 Near the barrier the gap beyond d_safe then obeys τ·g'' + g' + a·g = 0 for a linear α(h) = a·h:
-it overshoots unless a·τ ≤ 1/4 (`groundstation.live.check_barrier_vs_lag`). These tests fly
+it overshoots unless a·τ ≤ 1/4 (`config.live.check_barrier_vs_lag`). These tests fly
 vehicles straight at each other and check the distance on the dynamics' truth.
 """
 
@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.autopilots import Autopilot
-from groundstation.configtable import ConfigError
-from groundstation.live import check_barrier_vs_lag, load_live
+from groundstation.config.live import check_barrier_vs_lag, load_live
 from groundstation.safety import SafetyConfig, SafetyFilter
+from groundstation.vehicles.autopilots import Autopilot
+from protocols.tables import ConfigError
 from sim_vehicle.dynamics import AxisMode, Dynamics, Limits
 from sim_vehicle.flavours import FLAVOURS
 from sim_vehicle.params import ParamStore

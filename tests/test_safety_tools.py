@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from groundstation.cli import main
-from groundstation.config import load_scenario
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
 from groundstation.safety import SafetyFilter
 

@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from groundstation.cli import main
-from groundstation.frames import MissionFrame
+from groundstation.vehicles.frames import MissionFrame
 
 MAV = mavlink2
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"

@@ -10,7 +10,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from groundstation.configtable import ConfigError
+from protocols.tables import ConfigError
 from sim_vehicle import layout
 from sim_vehicle.config import SwarmConfig
 

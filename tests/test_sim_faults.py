@@ -14,11 +14,12 @@ from itertools import pairwise
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from protocols.link_faults import LinkFaults
 from protocols.mavlink.codec import Packer
 from protocols.mavlink.link import UDP_RECEIVE_BUFFER
 from protocols.mavlink.transport import UdpEndpoint
 from sim_vehicle.config import SwarmConfig
-from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault, LinkFaults
+from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault
 from sim_vehicle.server import Swarm
 
 MAV = mavlink2

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from groundstation.cli import main
-from groundstation.config import load_scenario
+from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
-from groundstation.plots import Panel, save_metrics_png
-from groundstation.recorder import RunRecorder
+from groundstation.offline.figures import Panel, save_metrics_png
+from groundstation.offline.recorder import RunRecorder
+from groundstation.offline.simulate import FilteredVelocity, SimStep, simulate
 from groundstation.safety import SafetyFilter
-from groundstation.simulate import FilteredVelocity, SimStep, simulate
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -6,8 +6,8 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from groundstation.autopilots.base import POSITION_MESSAGES
-from groundstation.fleet import VehicleState
+from groundstation.vehicles.autopilots.base import POSITION_MESSAGES
+from groundstation.vehicles.fleet import VehicleState
 
 MAV = mavlink2
 #: EKF origin and home of the placed vehicle (1e-7 deg, mm AMSL): sim-vehicle's default origin.

@@ -36,13 +36,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..coverage.engine import CoverageProblem, evaluate
-from ..frames import MissionFrame
-from ..loop import STAGE_GAIN, Z_EVAL_FLOOR, Mode, command_vel_ned
-from ..safety import FilterStatus, SafetyConfig, SafetyFilter
-from ..safety.barriers import speed_bound
-from .config import AgentConfig
-from .neighbours import COVERAGE_PHASES, GROUND_PHASES, NeighbourView, in_phases
+from groundstation.agent.neighbours import COVERAGE_PHASES, GROUND_PHASES, NeighbourView, in_phases
+from groundstation.config.agent import AgentConfig
+from groundstation.coverage.engine import CoverageProblem, evaluate
+from groundstation.safety import FilterStatus, SafetyConfig, SafetyFilter
+from groundstation.safety.barriers import speed_bound
+from groundstation.vehicles.control import STAGE_GAIN, Z_EVAL_FLOOR, Mode, command_vel_ned
+from groundstation.vehicles.frames import MissionFrame
 
 #: A neighbour is never moved closer than this fraction of d_safe (the row keeps a direction).
 _MIN_GAP = 1e-3

@@ -31,27 +31,27 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from protocols.bus.payload import Flag, Phase
-from protocols.mavlink.codec import MAVLinkMessage
-from protocols.mavlink.commands import CommandSender
-from protocols.mavlink.streams import StreamRequester
-
-from ..autopilots import LaunchStep, autopilot_for
-from ..autopilots.base import PLACEMENT
-from ..fleet import VehicleState
-from ..loop import Mode
-from ..mission import LifecycleTimeouts, VehicleLifecycle
-from ..mission import Phase as LifePhase
-from ..mission_config import MissionConfig
-from ..supervisor import (
+from groundstation.agent.controller import AgentStep
+from groundstation.agent.neighbours import NeighbourView, has_flag, in_phases
+from groundstation.config.mission import MissionConfig
+from groundstation.vehicles.autopilots import LaunchStep, autopilot_for
+from groundstation.vehicles.autopilots.base import PLACEMENT
+from groundstation.vehicles.control import (
     DESCENT_ABOVE_FLOOR,
     DESCENT_TIMEOUT_S,
     DESCENT_TOLERANCE,
     STAGE_TOLERANCE,
+    Mode,
     StartPause,
 )
-from .controller import AgentStep
-from .neighbours import NeighbourView, has_flag, in_phases
+from groundstation.vehicles.events import EventQueue
+from groundstation.vehicles.fleet import VehicleState
+from groundstation.vehicles.lifecycle import LifecycleTimeouts, VehicleLifecycle
+from groundstation.vehicles.lifecycle import Phase as LifePhase
+from protocols.bus.payload import Flag, Phase
+from protocols.mavlink.codec import MAVLinkMessage
+from protocols.mavlink.commands import CommandSender
+from protocols.mavlink.streams import StreamRequester
 
 MAV = mavlink2
 
@@ -123,7 +123,7 @@ class AgentCoordinator(StartPause):
         self.adopted = False  # the vehicle was flying when this agent found it
         self._land_pending = False  # land once the adopted vehicle is under control
         self._placing: StreamRequester | None = None  # placement asked for before attach
-        self.events: list[str] = []
+        self.events = EventQueue()
 
     # -- the vehicle ----------------------------------------------------------------------------
     def attach(
@@ -144,7 +144,7 @@ class AgentCoordinator(StartPause):
             return False
         autopilot = autopilot_for(vehicle.autopilot)
         if autopilot is None:
-            self.events.append(f"vehicle {vehicle.sysid}: unsupported autopilot "
+            self.events.notice(f"vehicle {vehicle.sysid}: unsupported autopilot "
                                f"{vehicle.autopilot}")  # fmt: skip
             return False
         takeoff_alt = self.config.takeoff_alt_m[self.robot]
@@ -154,12 +154,12 @@ class AgentCoordinator(StartPause):
             # Restarted over a flying vehicle: its takeoff counts as done where it is.
             takeoff_alt = min(takeoff_alt, vehicle.height_m)
             self.started = True
-            self.events.append(f"vehicle {vehicle.sysid} is flying: adopting it")
+            self.events.notice(f"vehicle {vehicle.sysid} is flying: adopting it")
         self.lifecycle = VehicleLifecycle(
             vehicle.sysid, autopilot, takeoff_alt, self.config.control_rate_hz, now, self.timeouts,
             max_error_m=self.config.max_position_error_m,
         )  # fmt: skip
-        self.events.append(f"vehicle {vehicle.sysid} ({autopilot.name}) is robot {self.robot}")
+        self.events.notice(f"vehicle {vehicle.sysid} ({autopilot.name}) is robot {self.robot}")
         return True
 
     # -- every tick -----------------------------------------------------------------------------
@@ -185,11 +185,11 @@ class AgentCoordinator(StartPause):
             ending = fresh & has_flag(team.flags, Flag.ENDING)
             if ending.any():
                 rtl = bool(np.any(has_flag(team.flags[ending], Flag.RTL)))
-                self.events.append(f"vehicle {int(team.sysids[ending][0])} ends the mission")
+                self.events.notice(f"vehicle {int(team.sysids[ending][0])} ends the mission")
                 self.end(now, sender, "rtl" if rtl else "land")
         if not self.started and np.any(fresh & in_phases(team.phase, _ON_THE_WAY)):
             self.started = True
-            self.events.append("the team is on its way: starting")
+            self.events.notice("the team is on its way: starting")
         # An adopted vehicle is flying: take control of it even if the mission is ending.
         may_launch = self.adopted or (self.started and self.ending is None)
         if may_launch and life.phase is LifePhase.READY:
@@ -197,8 +197,7 @@ class AgentCoordinator(StartPause):
             if self.launched_at is None:
                 self.launched_at = now
         out = life.step(now, vehicle, sender)
-        self.events += life.events
-        life.events.clear()
+        self.events.extend(life.events.drain())
         if life.phase is LifePhase.AIRBORNE and self._land_pending:
             self._land_pending = False
             self._land(now, sender)
@@ -229,7 +228,7 @@ class AgentCoordinator(StartPause):
                 self._enter(Phase.COVERING, now, "joining the team's coverage")
             elif ready or late or ahead_staging:
                 if late and not ready:
-                    self.events.append("not every teammate is airborne: going on without them")
+                    self.events.notice("not every teammate is airborne: going on without them")
                 if cfg.stage:
                     self.staging_since = now
                     self._enter(Phase.STAGING, now)
@@ -246,7 +245,7 @@ class AgentCoordinator(StartPause):
             elif timed_out:
                 self._enter(Phase.COVERING, now, "staging timed out: starting coverage from here")
         elif phase is Phase.COVERING and now - self.team_since > cfg.max_coverage_s:
-            self.events.append(f"coverage ran {cfg.max_coverage_s:g} s: ending")
+            self.events.notice(f"coverage ran {cfg.max_coverage_s:g} s: ending")
             self.end(now, None, cfg.end)
 
     def control(self) -> Control:
@@ -306,7 +305,7 @@ class AgentCoordinator(StartPause):
             return
         if np.all(has_flag(team.flags[covering], Flag.SETTLED)):
             self.converged_at = now
-            self.events.append(
+            self.events.notice(
                 f"converged: local H = {result.H_local:.6f} with {int(covering.sum())} "
                 "covering teammates in view"
             )
@@ -325,11 +324,11 @@ class AgentCoordinator(StartPause):
         if answer is not None:
             return answer
         if verb == "land" and only_this:
-            self.events.append("operator: land this vehicle")
+            self.events.notice("operator: land this vehicle")
             self._land(now, sender)
             return "ok: landing"
         if verb in ("land", "rtl"):
-            self.events.append(f"operator: {verb} all")
+            self.events.notice(f"operator: {verb} all")
             self.end(now, sender, verb)
             return f"ok: {verb} all"
         if verb == "status":
@@ -399,7 +398,7 @@ class AgentCoordinator(StartPause):
 
     def _enter(self, phase: Phase, now: float, why: str | None = None) -> None:
         if why:
-            self.events.append(why)
-        self.events.append(f"team phase: {phase.name.lower()}")
+            self.events.notice(why)
+        self.events.notice(f"team phase: {phase.name.lower()}")
         self.team_phase = phase
         self.team_since = now

@@ -26,27 +26,13 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from protocols.bus.payload import Flag, PayloadError, Phase, VehicleState
+from groundstation.vehicles.events import EventQueue
+from protocols.bus.payload import Flag, PayloadError, Phase, StampClock, VehicleState
 
 #: Positions farther than this from the mission origin (m), or faster than this (m/s), are not
 #: a vehicle of this mission.
 MAX_RANGE_M = 100_000.0
 MAX_SPEED_M_S = 100.0
-
-
-@dataclass(frozen=True)
-class StampClock:
-    """UNIX ns <-> mission seconds: mission = mission0 + (unix − unix0)·speedup."""
-
-    unix0_ns: int
-    mission0: float
-    speedup: float = 1.0
-
-    def mission_of(self, unix_ns: int) -> float:
-        return self.mission0 + (unix_ns - self.unix0_ns) * 1e-9 * self.speedup
-
-    def unix_of(self, mission_s: float) -> int:
-        return self.unix0_ns + round((mission_s - self.mission0) / self.speedup * 1e9)
 
 
 @dataclass
@@ -110,7 +96,7 @@ class NeighbourTable:
     max_future_s: float = 5.0
     entries: dict[int, Neighbour] = field(default_factory=dict)
     counters: NeighbourCounters = field(default_factory=NeighbourCounters)
-    events: list[str] = field(default_factory=list)
+    events: EventQueue = field(default_factory=EventQueue)
 
     def ingest(self, data: bytes, rx_at: float) -> VehicleState | None:
         """Apply one payload received at mission time ``rx_at``; returns the state if kept."""
@@ -147,13 +133,13 @@ class NeighbourTable:
                 c.old_boot += 1
                 return None
             c.restarts += 1
-            self.events.append(f"vehicle {state.sysid} restarted (boot {state.boot_id:#010x})")
+            self.events.notice(f"vehicle {state.sysid} restarted (boot {state.boot_id:#010x})")
         elif len(self.entries) >= self.max_entries:
             oldest = min(self.entries, key=lambda s: self.entries[s].seen_at)
             del self.entries[oldest]
             c.evicted += 1
         if known is None:
-            self.events.append(f"vehicle {state.sysid} heard ({state.phase.name.lower()})")
+            self.events.notice(f"vehicle {state.sysid} heard ({state.phase.name.lower()})")
         self.entries[state.sysid] = Neighbour(state, rx_at, seen_at, rx_at)
         c.accepted += 1
         return state
@@ -164,7 +150,7 @@ class NeighbourTable:
         for sysid in gone:
             del self.entries[sysid]
             self.counters.forgotten += 1
-            self.events.append(f"vehicle {sysid} forgotten (silent {self.forget_after_s:g} s)")
+            self.events.notice(f"vehicle {sysid} forgotten (silent {self.forget_after_s:g} s)")
 
     def view(self, now: float) -> NeighbourView:
         """Every sender still known, sorted by system id."""

@@ -1,4 +1,4 @@
-"""The agent's asyncio adapter: one vehicle over MAVLink, the team over Zenoh.
+"""The agent's asyncio adapter (`vehicles.adapter`): one vehicle over MAVLink, the team over Zenoh.
 
 Data flows one way: link -> network (router, fleet) -> coordinator (lifecycle, team phase) and
 controller (own state + neighbours -> coverage -> eq. 13 -> NED m/s) -> link; after each tick the
@@ -10,10 +10,11 @@ handed to the loop (`python -m bench.agent_ingest`). A state's receipt is then t
 drains it, at most a period after it arrived; its age counts from its stamp (`neighbours`).
 Command queries are rare and are handed to the event loop (`loop.call_soon_threadsafe`).
 
-The tick is phase-locked to the vehicle's telemetry, as in the central service: it runs when a
-new position has arrived (at least half a period after the last tick), or one period after the
-last tick at the latest. The state is published right after the setpoint, stamped with the time
-its position was measured, so a neighbour's view is that old plus the bus latency.
+The tick is phase-locked to the vehicle's telemetry by the skeleton's schedule, as in the central
+service. The state is published right after the setpoint, stamped with the time its position was
+measured, so a neighbour's view is that old plus the bus latency. With ``--out`` the run folder
+is the central service's: every frame in `telemetry.tlog`, and per tick the vehicle's row in
+`states.csv`, its setpoint and the agent's metrics.
 
 Subscriptions follow the vehicle: it hears the 3 × 3 cells (of `cell_m` metres, at least the
 largest distance at which another vehicle can be a neighbour) around its own, re-subscribing when
@@ -22,48 +23,44 @@ every agent answers for itself ({"sysid", "answer"}); a command with {"sysid": N
 vehicle N only.
 
 Fault injection for tests (`AgentOptions.faults`): received states pass a seeded
-`sim_vehicle.faults.LinkShaper` (loss, delay, jitter) before they reach the neighbour table.
+`protocols.link_faults.LinkShaper` (loss, delay, jitter) before they reach the neighbour table.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
-import logging
 import math
 import secrets
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.agent.controller import AgentController, AgentStep
+from groundstation.agent.coordinator import AgentCoordinator
+from groundstation.agent.neighbours import NeighbourTable
+from groundstation.config.keyspace import cell_size_m, mission_name
+from groundstation.config.mission import MissionConfig
+from groundstation.config.scenario import Scenario
+from groundstation.safety import SafetyConfig
+from groundstation.vehicles.adapter import LiveAdapter, TickStats, velocity_setpoint
+from groundstation.vehicles.control import Health, clearance_m
+from groundstation.vehicles.events import EventQueue
+from groundstation.vehicles.fleet import FleetSnapshot
+from groundstation.vehicles.fleet import VehicleState as FleetVehicle
+from groundstation.vehicles.lifecycle import Phase as LifePhase
 from protocols.bus import keys
 from protocols.bus.cells import CellSubscriptions
 from protocols.bus.config import BusConfig
-from protocols.bus.payload import Phase, VehicleState
+from protocols.bus.payload import Phase, StampClock, VehicleState
+from protocols.bus.query import target_sysid
 from protocols.bus.session import open_session
-from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
-from sim_vehicle.faults import Direction, LinkFaults, LinkShaper
+from protocols.link_faults import Direction, LinkFaults, LinkShaper
+from protocols.mavlink.link import Endpoint
 
-from ..config import Scenario
-from ..fleet import FleetSnapshot
-from ..fleet import VehicleState as FleetVehicle
-from ..frames import MissionFrame
-from ..loop import clearance_m
-from ..mission import Phase as LifePhase
-from ..mission_config import MissionConfig
-from ..network import Network
-from ..safety import SafetyConfig
-from ..service import MissionClock, cancel_all, velocity_setpoint
-from .controller import AgentController, AgentStep
-from .coordinator import AgentCoordinator
-from .keyspace import cell_size_m, mission_name
-from .neighbours import NeighbourTable, StampClock
-
-log = logging.getLogger(__name__)
-MAV = mavlink2
 STATUS_PERIOD_S = 1.0
 
 
@@ -78,19 +75,18 @@ class AgentOptions:
 
 
 @dataclass
-class AgentStats:
-    ticks: int = 0
+class AgentStats(TickStats):
     published: int = 0
     received: int = 0
     injected_drops: int = 0
     injected_delays: int = 0  # states held back by the injected delay
-    overruns: int = 0
     resubscriptions: int = 0
-    compute_ms: list[float] = field(default_factory=list)
 
 
-class Agent:
+class Agent(LiveAdapter):
     """Flies one vehicle of a scenario's mission as a member of the team on the bus."""
+
+    stats: AgentStats
 
     def __init__(
         self,
@@ -102,49 +98,47 @@ class Agent:
         bus: BusConfig,
         options: AgentOptions,
     ) -> None:
-        self.scenario = scenario
-        self.config = mission
+        super().__init__(scenario, mission, [endpoint], speedup=options.speedup,
+                         out_dir=options.out_dir, stats=AgentStats())  # fmt: skip
         self.safety = safety
         self.endpoint = endpoint
         self.robot = robot
         self.bus = bus
         self.options = options
+        self.log_prefix = f"[robot {robot}] "
         self.mission = mission_name(scenario, bus)
-        self.frame = MissionFrame(*mission.origin, mission.scale)
         self.cell_m = (
             bus.cell_m if bus.cell_m is not None else cell_size_m(scenario, mission, safety)
         )
         self.boot_id = secrets.randbits(32)
-        self.network = Network.for_mission(
-            self.frame, mission, on_new_vehicle=self._new_vehicle, on_position=self._position_in
-        )
-        self.fleet, self.sender = self.network.fleet, self.network.sender
-        self.stats = AgentStats()
-        self.events: list[tuple[float, str]] = []
         self.sysid: int | None = options.sysid
-        self.link: Link | None = None
         self.last_step: AgentStep | None = None
-        self.started = asyncio.Event()
-        self._position = asyncio.Event()
         self._seq = 0
         self._publish_cell: keys.Cell | None = None
         self._cells: CellSubscriptions | None = None
         self._publisher = None
         self._shaper = LinkShaper(options.faults, np.random.default_rng(options.fault_seed))
-        self._recorder = None
         self._status = None
         self._everyone_in_view = False
         d = scenario.problem.domain
         corners = self.frame.enu_from_domain(np.array([[d.x_min, d.y_min], [d.x_max, d.y_max]]))
         self._domain_cells = [keys.cell_of(x, y, self.cell_m) for x, y in corners]
 
+    @property
+    def link(self):
+        """The link to the vehicle, once open."""
+        return self.links[0] if self.links else None
+
     # -- lifecycle ------------------------------------------------------------------------------
     async def run(self) -> int:
         """Fly until the vehicle is down; exit status 0 if it landed, 1 if it failed."""
-        loop = self._loop = asyncio.get_running_loop()
-        self.clock = MissionClock(self.options.speedup)
-        now = self.clock.now()
-        self.stamps = StampClock(time.time_ns(), now, self.options.speedup)
+        await self._fly()
+        life = self.coordinator.lifecycle
+        return 0 if life is not None and life.phase is LifePhase.LANDED else 1
+
+    def _begin(self, now: float) -> None:
+        self._loop = asyncio.get_running_loop()
+        self.stamps = StampClock(time.time_ns(), now, self.speedup)
         cfg = self.config
         self.coordinator = AgentCoordinator(
             cfg, self.robot, self.scenario.positions[self.robot], now, z_floor=self.safety.z_min
@@ -160,137 +154,110 @@ class Agent:
             max_error_m=cfg.max_position_error_m,
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
+
+    async def _open(self) -> list[asyncio.Task]:
+        loop = self._loop
         self.session = await loop.run_in_executor(None, open_session, self.bus)
         self._cells = CellSubscriptions(self.session, self.mission)
-        tasks: list[asyncio.Task] = []
-        try:
-            self._queryable = self.session.declare_queryable(
-                keys.all_commands(self.mission),
-                lambda query: loop.call_soon_threadsafe(self._on_query, query),
-            )
-            self.link = open_link(self.endpoint, self.network.on_messages, clock=self.clock.now)
-            await self.link.start()
-            if self.options.out_dir is not None:
-                from ..live_recorder import LiveRecorder
+        self._queryable = self.session.declare_queryable(
+            keys.all_commands(self.mission),
+            lambda query: loop.call_soon_threadsafe(self._on_query, query),
+        )
+        return [asyncio.create_task(self._statuses(), name="status")]
 
-                self._recorder = LiveRecorder(self.options.out_dir, self.scenario.path)
-            self._event(now, f"agent up: robot {self.robot}, {self.endpoint}, bus "
-                        f"{self.bus.mode} as mission {self.mission!r} (cell {self.cell_m:g} m, "
-                        f"boot {self.boot_id:#010x}, faults {self.options.faults})")  # fmt: skip
-            self.started.set()
-            tasks.append(asyncio.create_task(self._heartbeats(), name="gcs heartbeat"))
-            tasks.append(asyncio.create_task(self._statuses(), name="status"))
-            await self._control()
-        finally:
-            await cancel_all(tasks)
-            if self.link is not None:
-                await self.link.close()
-            self.session.close()
-            if self._recorder is not None:
-                self._recorder.close()
-        life = self.coordinator.lifecycle
-        return 0 if life is not None and life.phase is LifePhase.LANDED else 1
+    async def _close(self) -> None:
+        self.session.close()
+
+    def _up_line(self) -> str:
+        return (f"agent up: robot {self.robot}, {self.endpoint}, bus {self.bus.mode} as mission "
+                f"{self.mission!r} (cell {self.cell_m:g} m, boot {self.boot_id:#010x}, faults "
+                f"{self.options.faults})")  # fmt: skip
+
+    def _finished(self) -> bool:
+        return self.coordinator.finished(self.clock.now())
+
+    def _controlled(self) -> Iterable[int]:
+        return () if self.sysid is None else (self.sysid,)
+
+    def _cores(self) -> Iterable[EventQueue]:
+        return (self.coordinator.events, self.table.events)
 
     def land_now(self) -> None:
         """Land this agent's vehicle (an interrupt): the operator's `land` for it alone."""
         self.coordinator.command("land", self.clock.now(), self.sender, only_this=True)
 
     # -- MAVLink side ---------------------------------------------------------------------------
-    def _new_vehicle(self, vehicle: FleetVehicle, _link: Link) -> None:
+    def _vehicle_heard(self, vehicle: FleetVehicle, _link_index: int | None, now: float) -> None:
         if self.sysid is None:
             self.sysid = vehicle.sysid
         if vehicle.sysid != self.sysid:
-            self._event(self.clock.now(), f"system {vehicle.sysid}: not ours, ignored")
+            self.event(now, f"system {vehicle.sysid}: not ours, ignored")
             return
         self.table.own_sysid = vehicle.sysid
         self._status = self.session.declare_publisher(keys.status_key(self.mission, vehicle.sysid))
-        self._event(self.clock.now(), f"vehicle {vehicle.sysid} on {self.endpoint}")
-
-    def _position_in(self, vehicle: FleetVehicle) -> None:
-        if vehicle.sysid == self.sysid:
-            self._position.set()
-
-    def _send(self, msg) -> None:
-        if self.sysid is not None:
-            self.network.send(self.sysid, msg, self.clock.now())
-
-    def _flush_commands(self, now: float) -> None:
-        for (sysid, _compid), msg in self.sender.poll(now):
-            if sysid == self.sysid:
-                self._send(msg)
-
-    async def _heartbeats(self) -> None:
-        beat = gcs_heartbeat()
-        k = 0
-        while True:
-            if self.link is not None:
-                self.link.broadcast(beat)
-            k += 1
-            await self.clock.sleep_until(k * 1.0)
+        self.event(now, f"vehicle {vehicle.sysid} on {self.endpoint}")
 
     # -- the control tick -----------------------------------------------------------------------
-    async def _control(self) -> None:
-        period = self.config.period_s
-        last = self.clock.now()
-        while not self.coordinator.finished(self.clock.now()):
-            await self.clock.sleep_until(last + 0.5 * period)
-            await self.clock.wait(self._position, last + period)
-            self._position.clear()
-            now = self.clock.now()
-            if now > last + 2.0 * period:
-                self.stats.overruns += 1
-            last = now
-            self._tick(now)
-
     def _tick(self, now: float) -> None:
         vehicle = self.fleet.vehicles.get(self.sysid) if self.sysid is not None else None
         if vehicle is None:
             return
         t0 = time.perf_counter()
         coord, cfg = self.coordinator, self.config
-        if coord.attach(vehicle, now, self.sender):
-            self._drain_events(now)
+        coord.attach(vehicle, now, self.sender)
         self._cells.drain(self._on_state)
         self.table.expire(now)
         team = self.table.view(now)
         if now - vehicle.last_rx <= cfg.lost_after_s:
             everyone = self._everyone_in_view
             for msg in coord.step(now, vehicle, team, self.sender, everyone_in_view=everyone):
-                self._send(msg)
+                self.send(vehicle.sysid, msg)
         snap = self.fleet.snapshot(now, [self.sysid])
         pos = snap.pos_domain[0]
         known = bool(np.all(np.isfinite(pos)))
         control = coord.control()
         clearance = self.clearance(snap)
+        step = None
+        certain = not snap.sigma_m[0] > cfg.max_position_error_m  # unknown (NaN) is capped
+        fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s)
+        own_fresh = fresh and certain
+        health = (Health.LOST if not known else Health.STALE if not fresh
+                  else Health.FRESH if certain else Health.UNCERTAIN)  # fmt: skip
         if control.send and known:
-            certain = not snap.sigma_m[0] > cfg.max_position_error_m  # unknown (NaN) is capped
-            own_fresh = bool(snap.position_age_s[0] <= cfg.stale_after_s) and certain
             step = self.controller.step(
                 pos, own_fresh, team, control.mode, control.target, control.descend,
                 coord.z_land, clearance_m=clearance, drift_domain=snap.drift_domain[0],
             )  # fmt: skip
-            self._send(velocity_setpoint(vehicle.sysid, step.vel_ned, int(now * 1000) & 0xFFFFFFFF))
+            self.send(
+                vehicle.sysid,
+                velocity_setpoint(vehicle.sysid, step.vel_ned, int(now * 1000) & 0xFFFFFFFF),
+            )
             coord.observe(now, step, pos, team, self.sender)
             self.last_step = step
-            self._record(now, pos, step, control.mode.value)
         if known:
             self._publish(vehicle, pos, clearance)
             self._follow_cells(pos)
-        self._flush_commands(now)
-        self.stats.ticks += 1
         self.stats.compute_ms.append(1e3 * (time.perf_counter() - t0))
-        self._drain_events(now)
+        self._record(now, pos, step, control.mode.value, health)
 
-    def _record(self, now: float, pos: np.ndarray, step: AgentStep, mode: str) -> None:
-        rec = self._recorder
-        if rec is None:
+    def _record(self, now: float, pos: np.ndarray, step: AgentStep | None, mode: str,
+                health: Health) -> None:  # fmt: skip
+        """The run folder's rows of one tick: its vehicle's state, then its setpoint and metrics
+        when it sent one."""
+        rec, life = self.recorder, self.coordinator.lifecycle
+        if rec is None or life is None or self.sysid is None:
             return
-        rec.setpoint_rows(now, np.array([self.sysid]), [self.robot], np.array([0]),
+        sysid = self.sysid
+        sent = {sysid: int(health)} if step is not None else {}
+        self.record_states(now, {sysid: life}, {sysid: self.robot}, sent)
+        if step is None:
+            return
+        rec.setpoint_rows(now, np.array([sysid]), [self.robot], np.array([int(health)]),
                           pos[None], step.u_domain[None], step.vel_ned[None])  # fmt: skip
         min_h = step.min_distance**2 - self.safety.d_safe**2
         rec.metrics_row(now, step.H_local, min_h, len(step.coverage) + 1, math.nan,
-                        self.stats.compute_ms[-1] if self.stats.compute_ms else math.nan,
-                        mode, self.coordinator.phase.name.lower())  # fmt: skip
+                        self.stats.compute_ms[-1], mode,
+                        self.coordinator.phase.name.lower())  # fmt: skip
 
     # -- bus side -------------------------------------------------------------------------------
     def clearance(self, snap: FleetSnapshot) -> float:
@@ -370,8 +337,8 @@ class Agent:
                 return
             now = self.clock.now()
             answer = self.coordinator.command(verb, now, self.sender, only_this=target is not None)
-            self._flush_commands(now)
-            self._drain_events(now)
+            self.flush_commands(now)
+            self.drain_events(now)
             reply = {"sysid": self.sysid, "robot": self.robot, "answer": answer}
             query.reply(query.key_expr, json.dumps(reply))
 
@@ -418,47 +385,6 @@ class Agent:
         now = self.clock.now()
         stale = self.config.stale_after_s
         return sorted(s for s, n in self.table.entries.items() if now - n.seen_at <= stale)
-
-    # -- events ---------------------------------------------------------------------------------
-    def _event(self, now: float, text: str) -> None:
-        self.events.append((now, text))
-        log.info("t=%.2f [robot %d] %s", now, self.robot, text)
-        if self._recorder is not None:
-            self._recorder.event(now, text)
-
-    def _drain_events(self, now: float) -> None:
-        for text in self.coordinator.events:
-            self._event(now, text)
-        self.coordinator.events.clear()
-        for text in self.table.events:
-            self._event(now, text)
-        self.table.events.clear()
-        for route_event in self.network.router.drain_events():
-            self._event(now, route_event.describe())
-        for text in self.fleet.drain_events():
-            self._event(now, text)
-
-
-def target_sysid(payload) -> int | None:
-    """The N of a command's {"sysid": N} payload; None without one; ValueError if malformed.
-
-    A malformed payload is refused rather than read as "everyone": `land` meant for one vehicle
-    must never land the swarm."""
-    data = payload.to_bytes() if payload is not None else b""
-    if not data.strip():
-        return None
-    try:
-        body = json.loads(data)
-    except (ValueError, UnicodeDecodeError):
-        raise ValueError("the payload is not JSON") from None
-    if not isinstance(body, dict) or set(body) - {"sysid"}:
-        raise ValueError('the payload must be {} or {"sysid": N}')
-    sysid = body.get("sysid")
-    if sysid is None:
-        return None
-    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 65535:
-        raise ValueError(f"sysid must be an integer 1..65535, got {sysid!r}")
-    return sysid
 
 
 __all__ = ["Agent", "AgentOptions", "Phase"]

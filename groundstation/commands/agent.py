@@ -17,7 +17,7 @@ import argparse
 import math
 from pathlib import Path
 
-from .simulate import _positive
+from groundstation.commands.simulate import _positive
 
 
 def _probability(text: str) -> float:
@@ -69,13 +69,12 @@ def run(args: argparse.Namespace) -> int:
     import signal
     import sys
 
+    from groundstation.agent.runtime import Agent, AgentOptions
+    from groundstation.config.live import load_live
     from protocols.bus.config import BusConfig, check_endpoint
+    from protocols.link_faults import LinkFaults
     from protocols.mavlink.link import Endpoint
-    from sim_vehicle.faults import LinkFaults
-
-    from ..agent.runtime import Agent, AgentOptions
-    from ..configtable import ConfigError
-    from ..live import load_live
+    from protocols.tables import ConfigError
 
     scenario, mission, safety = load_live(args.scenario)
     try:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .simulate import _positive
+from groundstation.commands.simulate import _positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,11 +32,10 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
     import json
 
+    from groundstation.config.keyspace import mission_name
+    from groundstation.config.live import load_live
     from protocols.bus.config import BusConfig, check_endpoint
     from protocols.bus.query import answered, send_command
-
-    from ..agent.keyspace import mission_name
-    from ..live import load_live
 
     scenario, mission, _ = load_live(args.scenario)
     bus = mission.bus or BusConfig()

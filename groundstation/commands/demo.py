@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .simulate import _positive
+from groundstation.commands.simulate import _positive
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-live.toml"
 
@@ -36,14 +36,14 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
+    from groundstation.config.live import load_live
+    from groundstation.live.figures import plot_run
+    from groundstation.live.foreground import options, run_foreground
+    from groundstation.live.service import MissionService
+    from groundstation.live.supervisor import SwarmPhase
     from protocols.mavlink.link import Endpoint
     from sim_vehicle.config import SwarmConfig
     from sim_vehicle.server import Swarm
-
-    from ..live import load_live, options, run_foreground
-    from ..live_plots import plot_run
-    from ..service import MissionService
-    from ..supervisor import SwarmPhase
 
     scenario, mission, safety = load_live(args.scenario)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 
-from ..config import load_scenario
-from ..coverage.engine import CoverageState, evaluate
-from ..safety import FilterResult, SafetyFilter
+from groundstation.config.scenario import load_scenario
+from groundstation.coverage.engine import CoverageState, evaluate
+from groundstation.safety import FilterResult, SafetyFilter
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,18 +50,34 @@ def report(positions: np.ndarray, state: CoverageState, safety: FilterResult | N
     return {"H": state.H, "H_max": state.H_max, "robots": robots}
 
 
-def to_json(value: object, indent: str = "") -> str:
-    """Indented JSON that keeps arrays of numbers on one line ([x, y, z] stays readable).
+def to_json(value: object) -> str:
+    """Indented JSON (2 spaces) that keeps arrays of numbers on one line ([x, y, z] stays
+    readable). The standard encoder does the indenting; each flat array goes through it as a
+    placeholder string, replaced by its one-line form afterwards.
 
     NaN is refused (not JSON): the engine promises finite results.
     """
-    inner = indent + "  "
-    if isinstance(value, dict) and value:
-        items = (f"{inner}{json.dumps(k)}: {to_json(v, inner)}" for k, v in value.items())
-        return "{\n" + ",\n".join(items) + f"\n{indent}}}"
-    if isinstance(value, list) and any(isinstance(v, dict | list) for v in value):
-        return "[\n" + ",\n".join(inner + to_json(v, inner) for v in value) + f"\n{indent}]"
-    return json.dumps(value, allow_nan=False)
+    flat: list[str] = []
+
+    def mark(v: object) -> object:
+        if isinstance(v, dict):
+            return {k: mark(x) for k, x in v.items()}
+        if isinstance(v, list):
+            if v and not any(isinstance(x, dict | list) for x in v):
+                flat.append(json.dumps(v, allow_nan=False))
+                return f"{_MARK}{len(flat) - 1}"
+            return [mark(x) for x in v]
+        if isinstance(v, str) and v.startswith(_MARK):
+            raise ValueError(f"a string may not start with {_MARK!r}")
+        return v
+
+    text = json.dumps(mark(value), indent=2, allow_nan=False)
+    return _MARKED.sub(lambda m: flat[int(m.group(1))], text)
+
+
+#: Placeholders: a NUL is escaped by the encoder, so no real string looks like "\u0000@N".
+_MARK = "\x00@"
+_MARKED = re.compile(r'"\\u0000@(\d+)"')
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,7 +11,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..live_plots import plot_run
+    from groundstation.live.figures import plot_run
 
     for path in plot_run(args.run_dir):
         print(path)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .simulate import _positive
+from groundstation.commands.simulate import _positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,9 +41,10 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
-    from ..live import load_live, options, run_foreground
-    from ..service import MissionService
-    from ..supervisor import SwarmPhase
+    from groundstation.config.live import load_live
+    from groundstation.live.foreground import options, run_foreground
+    from groundstation.live.service import MissionService
+    from groundstation.live.supervisor import SwarmPhase
 
     scenario, mission, safety = load_live(args.scenario)
     out = args.out if args.out is not None else Path("runs") / f"{scenario.path.stem}-live"

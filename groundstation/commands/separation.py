@@ -2,7 +2,7 @@
 
 Reads RUN_DIR/telemetry.tlog (and RUN_DIR/scenario.toml for the mission origin and d_safe):
 each vehicle's LOCAL_POSITION_NED placed through its own GPS_GLOBAL_ORIGIN, as the autopilots
-themselves saw it (`groundstation.separation`), with heights above each vehicle's pad (the
+themselves saw it (`groundstation.live.separation`), with heights above each vehicle's pad (the
 verdict: exit status 0 if every pair that was up at once stayed at least d_safe apart, 1 if not)
 and, for comparison, through the origins' AMSL altitudes.
 """
@@ -27,10 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pymavlink import mavutil
 
-    from ..config import load_scenario
-    from ..configtable import ConfigError
-    from ..frames import MissionFrame
-    from ..separation import LocalTracks, closest_pair
+    from groundstation.config.scenario import load_scenario
+    from groundstation.live.separation import LocalTracks, closest_pair
+    from groundstation.vehicles.frames import MissionFrame
+    from protocols.tables import ConfigError
 
     scenario = load_scenario(args.run_dir / "scenario.toml")
     if scenario.mission is None:

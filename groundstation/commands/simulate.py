@@ -57,12 +57,23 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from ..config import load_scenario
-    from ..configtable import ConfigError
-    from ..plots import Panel, density_image, save_coverage_png, save_metrics_png
-    from ..recorder import RunRecorder
-    from ..safety import SafetyFilter
-    from ..simulate import MIN_BARRIER, SimStep, barrier_filter, simulate, step_count
+    from groundstation.config.scenario import load_scenario
+    from groundstation.offline.figures import (
+        Panel,
+        density_image,
+        save_coverage_png,
+        save_metrics_png,
+    )
+    from groundstation.offline.recorder import RunRecorder
+    from groundstation.offline.simulate import (
+        MIN_BARRIER,
+        SimStep,
+        barrier_filter,
+        simulate,
+        step_count,
+    )
+    from groundstation.safety import SafetyFilter
+    from protocols.tables import ConfigError
 
     scenario = load_scenario(args.scenario)
     if args.dt > args.duration:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtr
 
-from .domain import Rect
+from groundstation.coverage.domain import Rect
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 

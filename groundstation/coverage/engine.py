@@ -36,10 +36,10 @@ from functools import cache
 
 import numpy as np
 
-from .density import Density
-from .domain import Rect
-from .neighbours import padded_table, pairs_within
-from .sensing import SensingModel
+from groundstation.coverage.density import Density
+from groundstation.coverage.domain import Rect
+from groundstation.coverage.neighbours import padded_table, pairs_within
+from groundstation.coverage.sensing import SensingModel
 
 TWO_PI = 2.0 * np.pi
 

@@ -5,9 +5,9 @@ fallback semantics, `barriers` for the rows, `obstacles` for the rows against ve
 not take our inputs and `qp` for the OSQP problem.
 """
 
-from .config import DEFAULTS, SafetyConfig, parse_safety
-from .filter import FilterCounters, FilterResult, FilterStatus, SafetyFilter
-from .obstacles import Obstacles
+from groundstation.safety.config import DEFAULTS, SafetyConfig, parse_safety
+from groundstation.safety.filter import FilterCounters, FilterResult, FilterStatus, SafetyFilter
+from groundstation.safety.obstacles import Obstacles
 
 __all__ = [
     "DEFAULTS",

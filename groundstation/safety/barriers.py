@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..coverage.domain import Rect
-from ..coverage.neighbours import pairs_within
-from .config import SafetyConfig
+from groundstation.coverage.domain import Rect
+from groundstation.coverage.neighbours import pairs_within
+from groundstation.safety.config import SafetyConfig
 
 SPEED_POLYGON_SIDES = 8  # a multiple of 4, so that the x and y axes are face normals
 # Robots closer than this fraction of d_safe count as coincident: the pair has no direction, and

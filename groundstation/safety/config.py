@@ -32,8 +32,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from ..configtable import ConfigError, Table, check_number
-from ..coverage.domain import Rect
+from groundstation.coverage.domain import Rect
+from protocols.tables import ConfigError, Table, check_number
 
 MODES = ("off", "decentralized", "centralized")
 ALPHAS = ("linear", "cubic")
@@ -95,7 +95,7 @@ DEFAULTS = SafetyConfig()
 
 def lag_bound(velocity_lag_s: float) -> float:
     """The stiffest linear alpha_gain (1/s) that a vehicle lagging ``velocity_lag_s`` follows
-    without overshooting the barrier: 1/(4τ), critical damping (`groundstation.live`)."""
+    without overshooting the barrier: 1/(4τ), critical damping (`groundstation.config.live`)."""
     return 1.0 / (4.0 * velocity_lag_s)
 
 
@@ -106,7 +106,7 @@ def parse_safety(
 
     ``velocity_lag_s``: the vehicle lag τ of a scenario with a [mission]. A linear
     ``alpha_gain`` left out then defaults to 1/(4τ), the stiffest gain whose closed loop with
-    that lag does not overshoot the filter's distance (`groundstation.live.check_barrier_vs_lag`),
+    that lag does not overshoot the filter's distance (`config.live.check_barrier_vs_lag`),
     instead of the single integrator's 4.0 (offline `simulate` of such a file uses it too)."""
     values: dict[str, object] = {}
     for f in fields(SafetyConfig):

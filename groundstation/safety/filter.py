@@ -59,9 +59,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from ..coverage.domain import Rect
-from ..coverage.neighbours import pairs_within
-from .barriers import (
+from groundstation.coverage.domain import Rect
+from groundstation.coverage.neighbours import pairs_within
+from groundstation.safety.barriers import (
     BoxBounds,
     ClassK,
     PairTerms,
@@ -75,9 +75,9 @@ from .barriers import (
     safety_reach,
     speed_bound,
 )
-from .config import SafetyConfig
-from .obstacles import Obstacles, ObstacleTerms, obstacle_terms
-from .qp import PLACEHOLDER, SOLVED_INACCURATE, VARS, QPSolution, SlotQP
+from groundstation.safety.config import SafetyConfig
+from groundstation.safety.obstacles import Obstacles, ObstacleTerms, obstacle_terms
+from groundstation.safety.qp import PLACEHOLDER, SOLVED_INACCURATE, VARS, QPSolution, SlotQP
 
 ACCEPT_TOL = 1e-6  # largest row violation (speed units) accepted from OSQP
 # Pair rows ask for this much more (speed units, see `_with_margin`), so that round-off in a

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .barriers import COINCIDENT, ClassK
+from groundstation.safety.barriers import COINCIDENT, ClassK
 
 
 @dataclass(frozen=True)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from groundstation.configtable import ConfigError, Table
+from protocols.tables import ConfigError, Table
 
 from .keys import check_mission
 

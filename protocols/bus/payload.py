@@ -128,3 +128,18 @@ class VehicleState:
 
 
 STATE_SIZE = _STATE.size
+
+
+@dataclass(frozen=True)
+class StampClock:
+    """UNIX ns <-> mission seconds: mission = mission0 + (unix − unix0)·speedup."""
+
+    unix0_ns: int
+    mission0: float
+    speedup: float = 1.0
+
+    def mission_of(self, unix_ns: int) -> float:
+        return self.mission0 + (unix_ns - self.unix0_ns) * 1e-9 * self.speedup
+
+    def unix_of(self, mission_s: float) -> int:
+        return self.unix0_ns + round((mission_s - self.mission0) / self.speedup * 1e9)

@@ -95,3 +95,25 @@ def send_command(
         return collect(session, mission, verb, body, timeout_s, expect)
     finally:
         session.close()
+
+
+def target_sysid(payload) -> int | None:
+    """The N of a command's {"sysid": N} payload; None without one; ValueError if malformed.
+
+    A malformed payload is refused rather than read as "everyone": `land` meant for one vehicle
+    must never land the swarm."""
+    data = payload.to_bytes() if payload is not None else b""
+    if not data.strip():
+        return None
+    try:
+        body = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        raise ValueError("the payload is not JSON") from None
+    if not isinstance(body, dict) or set(body) - {"sysid"}:
+        raise ValueError('the payload must be {} or {"sysid": N}')
+    sysid = body.get("sysid")
+    if sysid is None:
+        return None
+    if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 65535:
+        raise ValueError(f"sysid must be an integer 1..65535, got {sysid!r}")
+    return sysid

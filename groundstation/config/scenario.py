@@ -1,0 +1,186 @@
+"""Scenario files (TOML) -> typed, validated configuration.
+
+Sections: [domain], [density], [sensing], [controller], [[robots]]; capabilities add their own
+(each parses its table with `configtable.Table`). Any other section is an error.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.config.mission import MissionConfig, parse_mission
+from groundstation.coverage.density import Density, GaussianMixture, Raster, Uniform
+from groundstation.coverage.domain import Rect
+from groundstation.coverage.engine import CoverageProblem
+from groundstation.coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
+from groundstation.safety.config import DEFAULTS as SAFETY_DEFAULTS
+from groundstation.safety.config import SafetyConfig, parse_safety
+from protocols.tables import ConfigError, Table, check_array
+
+DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: the coverage problem and the robots' starting states."""
+
+    path: Path
+    problem: CoverageProblem
+    half_angle_deg: float
+    positions: np.ndarray  # (N, 3) domain units, file order = robot ids 0, 1, …
+    mission: MissionConfig | None = None  # [mission]: how `groundstation run` flies it
+    safety: SafetyConfig = SAFETY_DEFAULTS  # [safety]: the barrier filter's settings
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raises ConfigError naming the field and the reason."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(str(path), "file not found") from None
+    except OSError as err:
+        raise ConfigError(str(path), f"cannot be read ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(str(path), "not valid TOML (not UTF-8 text)") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(str(path), f"not valid TOML ({err})") from None
+    return parse_scenario(data, path)
+
+
+def parse_scenario(data: dict, path: Path) -> Scenario:
+    root = Table(data, "")
+    domain = _domain(root.table("domain", required=True))
+    density = _density(root.table("density", required=True), domain, path.parent)
+    sensing_table = root.table("sensing", required=True)
+    half_angle = sensing_table.number("half_angle_deg", gt=0.0, lt=90.0)
+    model_name = sensing_table.string("model", "inverse_square", choices=tuple(SENSING_MODELS))
+    if model_name in MODELS_WITH_REFERENCE:
+        z_ref = sensing_table.number("reference_altitude", gt=0.0)
+    elif sensing_table.has("reference_altitude"):
+        raise ConfigError(
+            sensing_table.field("reference_altitude"), f"not used by model {model_name!r}"
+        )
+    else:
+        z_ref = 1.0
+    sensing_table.finish()
+    controller = root.table("controller")
+    gain = controller.number("gain", 1.0, gt=0.0)
+    controller.finish()
+    positions = _robots(root.raw("robots"), domain)
+    mission = parse_mission(root.table("mission"), positions) if root.has("mission") else None
+    lag_s = mission.velocity_lag_s if mission is not None else None
+    safety = parse_safety(root.table("safety"), domain, velocity_lag_s=lag_s)
+    try:
+        root.finish()
+    except ConfigError as err:
+        # At the top level a table is a section; a misspelt section name is the likely cause.
+        if isinstance(data.get(err.field), dict):
+            raise ConfigError(err.field, "unknown section") from None
+        raise
+    problem = CoverageProblem(
+        domain=domain,
+        density=density,
+        sensing=SENSING_MODELS[model_name](z_ref),
+        tan_theta=float(np.tan(np.radians(half_angle))),
+        gain=gain,
+    )
+    return Scenario(
+        path=path,
+        problem=problem,
+        half_angle_deg=half_angle,
+        positions=positions,
+        mission=mission,
+        safety=safety,
+    )
+
+
+def _domain(t: Table) -> Rect:
+    bounds = []
+    for axis in ("x", "y"):
+        lo, hi = t.array(axis, (2,))
+        if not lo < hi:
+            raise ConfigError(
+                t.field(axis), f"must be [low, high] with low < high, got [{lo:g}, {hi:g}]"
+            )
+        bounds += [float(lo), float(hi)]
+    t.finish()
+    return Rect(*bounds)
+
+
+def _density(t: Table, domain: Rect, base: Path) -> Density:
+    kind = t.string("kind", choices=DENSITY_KINDS)
+    if kind == "uniform":
+        value = t.number("value", 1.0, gt=0.0)
+        t.finish()
+        return Uniform(domain, value)
+    if kind == "gaussian_mixture":
+        means = t.array("means", (None, 2))
+        k = len(means)
+        covariances = t.array("covariances", (k, 2, 2))
+        weights = t.array("weights", (k,))
+        for c, cov in enumerate(covariances):
+            field = f"{t.field('covariances')}[{c}]"
+            if cov[0, 1] != cov[1, 0]:
+                raise ConfigError(field, "must be symmetric")
+            if np.linalg.eigvalsh(cov).min() <= 0.0:
+                raise ConfigError(field, "must be positive definite")
+        if np.any(weights < 0):
+            raise ConfigError(t.field("weights"), "must not be negative")
+        if not np.any(weights > 0):
+            raise ConfigError(t.field("weights"), "must not be all zero")
+        t.finish()
+        return GaussianMixture(domain, means, covariances, weights)
+    file = t.string("file")
+    t.finish()
+    return Raster(domain, _raster(base / file, t.field("file")))
+
+
+def _raster(path: Path, field: str) -> np.ndarray:
+    try:
+        values = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ConfigError(field, f"file {str(path)!r} not found") from None
+    except OSError as err:
+        raise ConfigError(
+            field, f"file {str(path)!r} cannot be read ({err.strerror or err})"
+        ) from None
+    except (ValueError, EOFError) as err:
+        raise ConfigError(field, f"not a .npy array ({err})") from None
+    if not isinstance(values, np.ndarray):  # an .npz archive holds several arrays
+        values.close()
+        raise ConfigError(field, "must be a single array saved with numpy.save (.npy), not .npz")
+    if values.ndim != 2 or min(values.shape) < 2:
+        raise ConfigError(field, f"must be a 2-D grid of at least 2×2 values, not {values.shape}")
+    if not (np.issubdtype(values.dtype, np.integer) or np.issubdtype(values.dtype, np.floating)):
+        raise ConfigError(field, f"must hold real numbers, got dtype {values.dtype}")
+    values = values.astype(float)
+    if not np.all(np.isfinite(values)):
+        raise ConfigError(field, "must hold finite values")
+    if np.any(values < 0):
+        raise ConfigError(field, "must not hold negative values")
+    if not np.any(values > 0):
+        raise ConfigError(field, "must not be all zero")
+    return values
+
+
+def _robots(data: object, domain: Rect) -> np.ndarray:
+    if not isinstance(data, list) or not data:
+        raise ConfigError("robots", "must be a non-empty array of tables ([[robots]])")
+    positions = []
+    for i, item in enumerate(data):
+        t = Table(item, f"robots[{i}]")
+        x, y, z = check_array(t.raw("position"), t.field("position"), (3,))
+        if z <= 0:
+            raise ConfigError(
+                t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}"
+            )
+        if not domain.contains(np.array([x, y])):
+            raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
+        t.finish()
+        positions.append((x, y, z))
+    return np.array(positions)

@@ -1,0 +1,81 @@
+"""Running the service in the foreground: what `run` and `demo` share.
+
+Operator input: each line typed on a terminal (or sent to the control socket) is one command:
+``start``, ``pause``, ``resume``, ``land``, ``rtl``, ``land N``, ``status``. Ctrl-C once lands
+everyone and waits for them; a second Ctrl-C stops the service at once (vehicles then follow
+their own failsafes).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from groundstation.live.service import MissionService, ServiceOptions
+from groundstation.live.supervisor import Supervisor
+
+
+async def run_foreground(
+    service: MissionService, *, table: bool, on_started: Callable[[], None] | None = None
+) -> Supervisor:
+    """Run ``service`` with the live table and stdin commands when on a terminal."""
+    loop = asyncio.get_running_loop()
+    live = None
+    if table and sys.stdout.isatty():
+        from rich.live import Live
+
+        live = Live(auto_refresh=False)
+        live.start()
+        service.options.display = lambda renderable: live.update(renderable, refresh=True)
+    task = asyncio.create_task(service.run())
+    bridge = None
+    if service.config.bus is not None:  # [mission.bus]: states, metrics and commands on Zenoh
+        from groundstation.live.bus_bridge import ServiceBridge
+
+        bridge = asyncio.create_task(ServiceBridge(service, service.config.bus).run())
+    await service.started.wait()
+    if on_started is not None:
+        on_started()
+    interrupts = 0
+
+    def interrupt() -> None:
+        nonlocal interrupts
+        interrupts += 1
+        if interrupts == 1:
+            print("interrupt: landing everyone (Ctrl-C again to stop now)", file=sys.stderr)
+            service.operator("land")
+        else:
+            task.cancel()
+
+    with contextlib.suppress(NotImplementedError):
+        loop.add_signal_handler(signal.SIGINT, interrupt)
+    reading = sys.stdin is not None and sys.stdin.isatty()
+    if reading:
+        loop.add_reader(sys.stdin, lambda: _stdin_line(service))
+    try:
+        return await task
+    finally:
+        if bridge is not None:
+            bridge.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await bridge
+        if reading:
+            loop.remove_reader(sys.stdin)
+        with contextlib.suppress(NotImplementedError):
+            loop.remove_signal_handler(signal.SIGINT)
+        if live is not None:
+            live.stop()
+
+
+def _stdin_line(service: MissionService) -> None:
+    line = sys.stdin.readline()
+    if line.strip():
+        print(service.operator(line), file=sys.stderr)
+
+
+def options(out: Path, speedup: float, control_port: int | None) -> ServiceOptions:
+    return ServiceOptions(out_dir=out, speedup=speedup, control_port=control_port)

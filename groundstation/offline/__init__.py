@@ -1,0 +1,2 @@
+"""Offline tools: the closed-loop simulator, its run folder, figures, and separation measured
+from telemetry logs."""

@@ -1,0 +1,286 @@
+"""The asyncio skeleton of a live ground station, shared by the central service and the agent.
+
+It owns what both do the same way: the mission clock, the MAVLink links feeding the vehicles'
+`Network`, the run folder (every frame into ``telemetry.tlog``, the tick's rows through the
+subclass), the 1 Hz GCS heartbeat, the tick schedule, command flushing, and the one place where
+the cores' events are drained (`drain_events`). A subclass builds its cores in `_begin`, opens
+what else it needs in `_open` (an operator socket, a Zenoh session), and computes in `_tick`.
+
+The tick runs on a fixed schedule (one per period) whose phase locks to the telemetry: a tick
+runs as soon as every vehicle under control (`_controlled`) has sent a new position since the
+previous tick (at least half a period after it) and the schedule restarts from there; otherwise
+it runs at the scheduled time, or just after the next position to arrive within a quarter
+period of it (so it uses telemetry that is milliseconds old, not whatever is left since the last
+burst). With positions requested at the control rate, setpoints are computed right after each
+round.
+
+Time: every core gets mission time from `protocols.clock.MissionClock`, which is the event
+loop's clock times ``speedup`` (1 for real vehicles; an emulator run faster than real time gets
+the same factor, so rates and timeouts keep their meaning in mission seconds).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Hashable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from groundstation.config.mission import MissionConfig
+from groundstation.config.scenario import Scenario
+from groundstation.vehicles.events import EventQueue, PositionIn, VehicleHeard
+from groundstation.vehicles.fleet import VehicleState
+from groundstation.vehicles.frames import MissionFrame
+from groundstation.vehicles.lifecycle import VehicleLifecycle
+from groundstation.vehicles.network import Network
+from groundstation.vehicles.recorder import LiveRecorder
+from protocols.clock import MissionClock, cancel_all
+from protocols.mavlink.codec import LinkCounters, MAVLinkMessage
+from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
+
+log = logging.getLogger(__name__)
+MAV = mavlink2
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
+VELOCITY_ONLY_MASK = 0x0DC7
+
+
+def velocity_setpoint(sysid: int, vel_ned: np.ndarray, boot_ms: int) -> MAVLinkMessage:
+    """SET_POSITION_TARGET_LOCAL_NED for the autopilot of ``sysid``: velocity only, NED m/s."""
+    vn, ve, vd = (float(x) for x in vel_ned)
+    return MAV.MAVLink_set_position_target_local_ned_message(
+        boot_ms, sysid, MAV.MAV_COMP_ID_AUTOPILOT1, MAV.MAV_FRAME_LOCAL_NED,
+        VELOCITY_ONLY_MASK, 0, 0, 0, vn, ve, vd, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+
+
+@dataclass
+class TickStats:
+    """What the schedule measured (the benchmarks and the tests read it)."""
+
+    ticks: int = 0
+    #: Ticks that ran more than a period late (the schedule then restarts from now).
+    overruns: int = 0
+    #: Ticks that ran on the period deadline because some position had not arrived.
+    deadline_ticks: int = 0
+    compute_ms: list[float] = field(default_factory=list)
+
+
+class LiveAdapter:
+    """Links, clock, recorder, heartbeat, tick schedule and event draining of one live run."""
+
+    #: The adapter's name in its log lines.
+    log_prefix = ""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        mission: MissionConfig,
+        endpoints: list[Endpoint],
+        *,
+        speedup: float,
+        out_dir: Path | None,
+        stats: TickStats,
+    ) -> None:
+        self.scenario = scenario
+        self.config = mission
+        self.endpoints = endpoints
+        self.speedup = speedup
+        self.out_dir = out_dir
+        self.stats = stats
+        self.frame = MissionFrame(*mission.origin, mission.scale)
+        self.network = Network.for_mission(self.frame, mission)
+        self.fleet, self.sender = self.network.fleet, self.network.sender
+        self.router = self.network.router
+        #: (mission time, text) of every event, as `events.log` has them.
+        self.events: list[tuple[float, str]] = []
+        self.links: list[Link] = []
+        self.recorder: LiveRecorder | None = None
+        self.started = asyncio.Event()
+        self._link_index: dict[str, int] = {}
+        self._round = asyncio.Event()  # every controlled vehicle sent a position since the tick
+        self._position = asyncio.Event()  # any position arrived
+        self._awaiting: set[int] = set()
+
+    # -- what a subclass provides ---------------------------------------------------------------
+    def _begin(self, now: float) -> None:
+        """Build the cores (the clock runs)."""
+
+    async def _open(self) -> list[asyncio.Task]:
+        """Open what else the run needs before the links; background tasks to cancel at the end."""
+        return []
+
+    async def _close(self) -> None:
+        """Close what `_open` opened."""
+
+    def _up_line(self) -> str:
+        raise NotImplementedError
+
+    def _finished(self) -> bool:
+        raise NotImplementedError
+
+    def _controlled(self) -> Iterable[int]:
+        """The system ids whose positions the next tick waits for."""
+        raise NotImplementedError
+
+    def _tick(self, now: float) -> None:
+        raise NotImplementedError
+
+    def _cores(self) -> Iterable[EventQueue]:
+        """The event queues of the subclass's cores, drained after the network's."""
+        return ()
+
+    def _vehicle_heard(self, vehicle: VehicleState, link_index: int | None, now: float) -> None:
+        """A new system id spoke on the link with index ``link_index`` in ``endpoints``."""
+
+    # -- the run --------------------------------------------------------------------------------
+    async def _fly(self) -> None:
+        """Open everything, run the schedule until `_finished`, close everything."""
+        self.clock = MissionClock(self.speedup)
+        now = self.clock.now()
+        self._begin(now)
+        with contextlib.ExitStack() as stack:
+            if self.out_dir is not None:
+                self.recorder = stack.enter_context(LiveRecorder(self.out_dir, self.scenario.path))
+            tasks: list[asyncio.Task] = []
+            try:
+                tasks += await self._open()
+                on_raw = self._on_raw if self.recorder is not None else None
+                for k, endpoint in enumerate(self.endpoints):
+                    link = open_link(endpoint, self._on_messages, on_raw=on_raw,
+                                     clock=self.clock.now)  # fmt: skip
+                    self._link_index[link.name] = k
+                    await link.start()
+                    self.links.append(link)
+                self.event(now, self._up_line())
+                self.started.set()
+                tasks.append(asyncio.create_task(self._heartbeats(), name="gcs heartbeat"))
+                await self._schedule()
+            finally:
+                await cancel_all(tasks)
+                for link in self.links:
+                    await link.close()
+                await self._close()
+                self.drain_events(self.clock.now())
+
+    async def _schedule(self) -> None:
+        period = self.config.period_s
+        last = scheduled = self.clock.now()
+        while not self._finished():
+            scheduled += period
+            await self.clock.sleep_until(last + 0.5 * period)
+            locked = await self.clock.wait(self._round, scheduled)
+            if not locked:
+                self.stats.deadline_ticks += 1
+                self._position.clear()
+                await self.clock.wait(self._position, scheduled + 0.25 * period)
+            now = self.clock.now()
+            if now > scheduled + period:  # fell behind by more than a tick: skip, do not burst
+                self.stats.overruns += 1
+                scheduled = now
+            if locked:
+                scheduled = now
+            last = now
+            self._round.clear()
+            self._awaiting = set(self._controlled())
+            self._tick(now)
+            self.stats.ticks += 1
+            self.flush_commands(now)
+            self.drain_events(now)
+
+    async def _heartbeats(self) -> None:
+        beat = gcs_heartbeat()
+        k = 0
+        while True:
+            for link in self.links:
+                link.broadcast(beat)
+            k += 1
+            await self.clock.sleep_until(k * 1.0)
+
+    # -- receive --------------------------------------------------------------------------------
+    def _on_messages(
+        self, link: Link, source: Hashable, messages: list[MAVLinkMessage], now: float
+    ) -> None:
+        network = self.network
+        network.on_messages(link, source, messages, now)
+        if network.events:
+            for event in network.events.drain():
+                self._handle(event, now)
+
+    def _on_raw(self, outgoing: bool, data: bytes) -> None:
+        assert self.recorder is not None
+        self.recorder.now = self.clock.now()
+        self.recorder.frame(outgoing, data)
+
+    # -- send -----------------------------------------------------------------------------------
+    def send(self, sysid: int, msg: MAVLinkMessage) -> bool:
+        return self.network.send(sysid, msg, self.clock.now())
+
+    def flush_commands(self, now: float) -> None:
+        """Send what the command sender has due (first tries and retries)."""
+        for (sysid, _compid), msg in self.sender.poll(now):
+            self.send(sysid, msg)
+
+    # -- events ---------------------------------------------------------------------------------
+    def drain_events(self, now: float) -> None:
+        """Take every core's queued events: the one place where they are handled."""
+        for event in self.network.drain_events():
+            self._handle(event, now)
+        for queue in self._cores():
+            for event in queue.drain():
+                self._handle(event, now)
+
+    def _handle(self, event: object, now: float) -> None:
+        if isinstance(event, PositionIn):
+            self._position.set()
+            awaiting = self._awaiting
+            if event.sysid in awaiting:
+                awaiting.discard(event.sysid)
+                if not awaiting:
+                    self._round.set()
+        elif isinstance(event, VehicleHeard):
+            self._vehicle_heard(event.vehicle, self._link_index.get(event.link.name), now)
+        else:
+            self.event(now, event.describe())  # type: ignore[attr-defined]
+
+    def event(self, now: float, text: str) -> None:
+        """Log one line: the adapter's list, `events.log` and the logger."""
+        self.events.append((now, text))
+        if self.recorder is not None:
+            self.recorder.event(now, text)
+        log.info("t=%.2f %s%s", now, self.log_prefix, text)
+
+    # -- record ---------------------------------------------------------------------------------
+    def record_states(
+        self,
+        now: float,
+        lifecycles: dict[int, VehicleLifecycle],
+        robot_of: dict[int, int],
+        health: dict[int, int],
+    ) -> None:
+        """One `states.csv` row per vehicle with a lifecycle (health −1: not controlled)."""
+        if self.recorder is None or not lifecycles:
+            return
+        ids = sorted(lifecycles)
+        snap = self.fleet.snapshot(now, ids)
+        rows = []
+        for sysid, pos, age in zip(ids, snap.pos_domain, snap.link_age_s, strict=True):
+            v, life = self.fleet.vehicles[sysid], lifecycles[sysid]
+            rows.append((
+                f"{now:.3f}", sysid, robot_of[sysid], life.phase.value,
+                life.autopilot.mode_name(v.custom_mode), int(v.armed),
+                health.get(sysid, -1), *(f"{x:.6g}" for x in pos), f"{v.rel_alt_m:.3f}",
+                f"{age:.3f}", "" if v.battery_pct is None else v.battery_pct,
+            ))  # fmt: skip
+        self.recorder.state_rows(rows)
+
+    def counters(self) -> LinkCounters:
+        """Framing counters over every link."""
+        total = LinkCounters()
+        for link in self.links:
+            total.add(link.counters())
+        return total
