@@ -1,7 +1,8 @@
 """`groundstation eval` at scale: the whole command for N robots, less its cost for 5.
 
-The scenario is `scenarios/paper.toml` with N robots on a grid over the domain at z = 0.3 and the
-decentralised filter (d_safe 0.05, below the grid's spacing). The command runs as a process
+The scenario has N robots spread as in `bench.coverage_bench` (each disk overlaps about six
+others) over the paper's two Gaussians, once with [safety] mode "off" (the speed, altitude and
+fence limits only) and once "decentralized" (eq. 13). The command runs as a process
 (`groundstation eval FILE`, stdout to a pipe), N = 5 and N = 1024 alternating, and the median
 wall times are compared: Python's start-up and the imports cancel out, what is left is TOML
 load + engine + filter + JSON. A breakdown of those stages is then timed in this process.
@@ -31,22 +32,40 @@ from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
 from groundstation.safety import SafetyFilter
 
-PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper.toml"
 TARGET_MS = 100.0
 
 
-def scenario_text(n: int) -> str:
-    """paper.toml's domain, density and sensing with ``n`` robots on a grid, filter on."""
-    text = PAPER.read_text()
-    head = text[: text.index("[safety]")]  # the robots follow [safety]
+def scenario_text(n: int, safety: str, neighbours: float = 6.0, seed: int = 0) -> str:
+    """``n`` robots on a jittered grid over a domain sized so that each disk overlaps about
+    ``neighbours`` others (as `bench.coverage_bench` spreads them), the paper's two Gaussians
+    scaled to it, disks of radius z (θ = 45°), and the [safety] mode ``safety`` with every pair
+    clear of d_safe ("off": the limits only)."""
+    r = 0.3
+    height = float(np.sqrt(n * np.pi * (2 * r) ** 2 / neighbours / 1.6))
+    width = 1.6 * height
     cols = int(np.ceil(np.sqrt(n * 1.6)))
     rows = int(np.ceil(n / cols))
-    xs = np.linspace(-1.55, 1.55, cols)
-    ys = np.linspace(-0.95, 0.95, rows)
-    grid = [(x, y) for y in ys for x in xs][:n]
-    lines = [head.rstrip(), "", "[safety]", 'mode = "decentralized"', "d_safe = 0.05", ""]
-    for x, y in grid:
-        lines += ["[[robots]]", f"position = [{x:.6f}, {y:.6f}, 0.3]"]
+    step = min(width / cols, height / rows)
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    x = -width / 2 + (k % cols + 0.5) * (width / cols) + rng.uniform(-0.2, 0.2, n) * step
+    y = -height / 2 + (k // cols + 0.5) * (height / rows) + rng.uniform(-0.2, 0.2, n) * step
+    z = r * rng.uniform(0.8, 1.2, n)
+    s = (0.3 * (width / 3.2) ** 2) ** 0.5  # the paper's σ² = 0.3 on a 3.2-wide domain, scaled
+    lines = [
+        "[domain]", f"x = [{-width / 2:.6f}, {width / 2:.6f}]",
+        f"y = [{-height / 2:.6f}, {height / 2:.6f}]",
+        "[density]", 'kind = "gaussian_mixture"',
+        f"means = [[{width / 3.2:.6f}, 0.0], [{-width / 3.2:.6f}, 0.0]]",
+        f"covariances = [[[{s * s:.6f}, 0.0], [0.0, {s * s:.6f}]], "
+        f"[[{s * s:.6f}, 0.0], [0.0, {s * s:.6f}]]]",
+        "weights = [0.5, 0.5]",
+        "[sensing]", "half_angle_deg = 45.0", 'model = "inverse_square"',
+        "[controller]", "gain = 1.0",
+        "[safety]", f'mode = "{safety}"', f"d_safe = {0.4 * step:.6f}",
+    ]  # fmt: skip
+    for p in zip(x, y, z, strict=True):
+        lines += ["[[robots]]", f"position = [{p[0]:.6f}, {p[1]:.6f}, {p[2]:.6f}]"]
     return "\n".join(lines) + "\n"
 
 
@@ -85,29 +104,34 @@ def stages_ms(path: Path, repeats: int) -> dict[str, float]:
     return {name: float(np.median(v)) for name, v in times.items()}
 
 
+def measure(n: int, safety: str, repeats: int, workdir: Path) -> None:
+    small, large = workdir / f"n5-{safety}.toml", workdir / f"n{n}-{safety}.toml"
+    small.write_text(scenario_text(5, safety))
+    large.write_text(scenario_text(n, safety))
+    command_ms(small)  # warm the file cache
+    runs: dict[Path, list[float]] = {small: [], large: []}
+    for _ in range(repeats):
+        for path in (small, large):
+            runs[path].append(command_ms(path))
+    t_small, t_large = (float(np.median(runs[p])) for p in (small, large))
+    extra = t_large - t_small
+    verdict = "met" if extra <= TARGET_MS else "MISSED"
+    print(f"safety {safety}: groundstation eval, median of {repeats} processes: N = 5 "
+          f"{t_small:.0f} ms, N = {n} {t_large:.0f} ms; difference {extra:.0f} ms "
+          f"(target ≤ {TARGET_MS:.0f} ms: {verdict})")  # fmt: skip
+    for count, path in ((5, small), (n, large)):
+        s = stages_ms(path, repeats)
+        print(f"  in process, N = {count}: " + ", ".join(f"{k} {v:.1f} ms" for k, v in s.items()))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robots", type=int, default=1024)
     parser.add_argument("--repeats", type=int, default=15)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        small, large = Path(tmp) / "n5.toml", Path(tmp) / f"n{args.robots}.toml"
-        small.write_text(scenario_text(5))
-        large.write_text(scenario_text(args.robots))
-        command_ms(small)  # warm the file cache
-        runs: dict[Path, list[float]] = {small: [], large: []}
-        for _ in range(args.repeats):
-            for path in (small, large):
-                runs[path].append(command_ms(path))
-        t_small, t_large = (float(np.median(runs[p])) for p in (small, large))
-        extra = t_large - t_small
-        verdict = "met" if extra <= TARGET_MS else "MISSED"
-        print(f"groundstation eval, median of {args.repeats} processes: N = 5 {t_small:.0f} ms, "
-              f"N = {args.robots} {t_large:.0f} ms; difference {extra:.0f} ms "
-              f"(target ≤ {TARGET_MS:.0f} ms: {verdict})")  # fmt: skip
-        for n, path in ((5, small), (args.robots, large)):
-            s = stages_ms(path, args.repeats)
-            print(f"in process, N = {n}: " + ", ".join(f"{k} {v:.1f} ms" for k, v in s.items()))
+        for safety in ("off", "decentralized"):
+            measure(args.robots, safety, args.repeats, Path(tmp))
     return 0
 
 

@@ -138,19 +138,28 @@ def check_number(
 def check_array(value: Any, field: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """Validate a nested list of numbers against `shape` and return it as a float array."""
 
-    def walk(item: Any, depth: int, where: str) -> None:
+    def where(path: tuple[int, ...]) -> str:
+        return field + "".join(f"[{k}]" for k in path)
+
+    def walk(item: Any, depth: int, path: tuple[int, ...]) -> None:
         if depth == len(shape):
-            check_number(item, where)
+            # The common case inline; check_number words the error.
+            if (
+                isinstance(item, bool)
+                or not isinstance(item, int | float)
+                or not math.isfinite(item)
+            ):
+                check_number(item, where(path))
             return
         if not isinstance(item, list):
-            raise ConfigError(where, f"must be an array, got {_type_name(item)}")
+            raise ConfigError(where(path), f"must be an array, got {_type_name(item)}")
         want = shape[depth]
         if want is None and not item:
-            raise ConfigError(where, "must not be empty")
+            raise ConfigError(where(path), "must not be empty")
         if want is not None and len(item) != want:
-            raise ConfigError(where, f"must have {want} elements, got {len(item)}")
+            raise ConfigError(where(path), f"must have {want} elements, got {len(item)}")
         for k, sub in enumerate(item):
-            walk(sub, depth + 1, f"{where}[{k}]")
+            walk(sub, depth + 1, (*path, k))
 
-    walk(value, 0, field)
+    walk(value, 0, ())
     return np.asarray(value, dtype=float)

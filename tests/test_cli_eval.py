@@ -172,12 +172,7 @@ def test_json_layout_keeps_flat_arrays_on_one_line() -> None:
     assert json.loads(to_json(doc)) == doc
 
 
-@pytest.mark.parametrize("bad", [math.nan, [1.0, math.inf], {"x": [math.nan]}])
+@pytest.mark.parametrize("bad", [math.nan, [1.0, math.inf], {"x": [1, -math.inf]}, [[math.nan]]])
 def test_json_refuses_non_finite_numbers(bad: object) -> None:
     with pytest.raises(ValueError, match="JSON compliant"):
         to_json(bad)
-
-
-def test_json_refuses_a_string_that_looks_like_its_placeholder() -> None:
-    with pytest.raises(ValueError, match="may not start"):
-        to_json({"s": "\x00@0"})

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
+import math
+from json.encoder import encode_basestring_ascii as _quote
 from pathlib import Path
 
 import numpy as np
@@ -50,34 +51,50 @@ def report(positions: np.ndarray, state: CoverageState, safety: FilterResult | N
     return {"H": state.H, "H_max": state.H_max, "robots": robots}
 
 
-def to_json(value: object) -> str:
-    """Indented JSON (2 spaces) that keeps arrays of numbers on one line ([x, y, z] stays
-    readable). The standard encoder does the indenting; each flat array goes through it as a
-    placeholder string, replaced by its one-line form afterwards.
+def to_json(value: object, indent: str = "") -> str:
+    """Indented JSON (2 spaces) that keeps arrays of scalars on one line ([x, y, z] stays
+    readable), with the standard encoder's quoting and number forms (`float.__repr__`, as
+    `json.dumps` writes floats).
 
-    NaN is refused (not JSON): the engine promises finite results.
+    NaN and infinities are refused (not JSON): the engine promises finite results.
     """
-    flat: list[str] = []
+    if isinstance(value, dict):
+        if not value:
+            return "{}"
+        inner = indent + "  "
+        items = [f"{inner}{_key(k)}: {to_json(v, inner)}" for k, v in value.items()]
+        return "{\n" + ",\n".join(items) + "\n" + indent + "}"
+    if isinstance(value, list):
+        if not value:
+            return "[]"
+        if any(isinstance(v, dict | list) for v in value):
+            inner = indent + "  "
+            items = [inner + to_json(v, inner) for v in value]
+            return "[\n" + ",\n".join(items) + "\n" + indent + "]"
+        try:  # the common case, coordinates: every item a float (else a TypeError)
+            text = ", ".join(map(float.__repr__, value))
+        except TypeError:
+            return "[" + ", ".join(map(_scalar, value)) + "]"
+        if "n" in text:  # "nan" and "inf": a finite float's repr has no n
+            raise ValueError(f"Out of range float values are not JSON compliant: {value!r}")
+        return "[" + text + "]"
+    return _scalar(value)
 
-    def mark(v: object) -> object:
-        if isinstance(v, dict):
-            return {k: mark(x) for k, x in v.items()}
-        if isinstance(v, list):
-            if v and not any(isinstance(x, dict | list) for x in v):
-                flat.append(json.dumps(v, allow_nan=False))
-                return f"{_MARK}{len(flat) - 1}"
-            return [mark(x) for x in v]
-        if isinstance(v, str) and v.startswith(_MARK):
-            raise ValueError(f"a string may not start with {_MARK!r}")
-        return v
 
-    text = json.dumps(mark(value), indent=2, allow_nan=False)
-    return _MARKED.sub(lambda m: flat[int(m.group(1))], text)
+def _key(key: object) -> str:
+    return _quote(key) if isinstance(key, str) else json.dumps(key)
 
 
-#: Placeholders: a NUL is escaped by the encoder, so no real string looks like "\u0000@N".
-_MARK = "\x00@"
-_MARKED = re.compile(r'"\\u0000@(\d+)"')
+def _scalar(value: object) -> str:
+    if type(value) is float:
+        if not math.isfinite(value):
+            raise ValueError(f"Out of range float values are not JSON compliant: {value!r}")
+        return float.__repr__(value)
+    if type(value) is int:
+        return int.__repr__(value)
+    if isinstance(value, str):
+        return _quote(value)
+    return json.dumps(value, allow_nan=False)  # None, booleans, and number subclasses
 
 
 def run(args: argparse.Namespace) -> int:

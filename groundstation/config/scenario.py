@@ -174,13 +174,13 @@ def _robots(data: object, domain: Rect) -> np.ndarray:
     positions = []
     for i, item in enumerate(data):
         t = Table(item, f"robots[{i}]")
-        x, y, z = check_array(t.raw("position"), t.field("position"), (3,))
-        if z <= 0:
-            raise ConfigError(
-                t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}"
-            )
-        if not domain.contains(np.array([x, y])):
-            raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
+        positions.append(check_array(t.raw("position"), t.field("position"), (3,)))
         t.finish()
-        positions.append((x, y, z))
-    return np.array(positions)
+    pos = np.array(positions)
+    for i in np.flatnonzero((pos[:, 2] <= 0) | ~domain.contains(pos[:, :2])):
+        x, y, z = pos[i]
+        field = f"robots[{i}].position"
+        if z <= 0:
+            raise ConfigError(field, f"altitude must be > 0 (Assumption 1), not {z:g}")
+        raise ConfigError(field, f"({x:g}, {y:g}) is outside the domain")
+    return pos
