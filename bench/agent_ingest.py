@@ -9,7 +9,7 @@ consumer: an asyncio loop with 9 cell subscriptions (one of them carries the sta
 every state (`VehicleState.decode`). Two ways of getting them there:
 
 - `callback`: Zenoh's default Python callback (its own thread per subscription) hands each
-  state to the event loop with `loop.call_soon_threadsafe` (what the agent did before);
+  state to the event loop with `loop.call_soon_threadsafe`;
 - `ring`: each subscription is a `zenoh.handlers.RingChannel`, drained at the 10 Hz tick
   (what `groundstation agent` does).
 

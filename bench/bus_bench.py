@@ -6,7 +6,7 @@
 Setup (as deployed, scaled down to one machine): one `groundstation bus-router` process and
 `--procs` worker processes hosting the agents, each agent with its own Zenoh session in client
 mode (as one agent process per vehicle would have). Agents sit on a square grid (`--spacing`
-metres apart) and each publishes its 59-byte `VehicleState` at 10 Hz on its cell key, stamped with
+metres apart) and each publishes its 63-byte `VehicleState` at 10 Hz on its cell key, stamped with
 `time.time_ns()` just before `put`; publications are spread evenly over the period. Each agent
 subscribes to what it needs:
 

@@ -9,7 +9,7 @@ about 6 overlapping neighbours per vehicle, as in the coverage benchmark).
 Over `--window` seconds of coverage it reports the control ticks achieved per second, overruns,
 loop latency (last position in -> setpoints out) p50/p99, tick compute time p99, telemetry in and
 setpoints out per second, and the service process's CPU share. "Sustains 10 Hz" means at least
-9.9 ticks/s with no overrun and every vehicle fresh. The issue's target: N = 100 with p99 ≤ 20 ms.
+9.9 ticks/s with no overrun and every vehicle fresh. Target: N = 100 with p99 ≤ 20 ms.
 
 One MAVLink network holds system ids 1-250, so N ≤ 250 here (see the report for larger N).
 """

@@ -1,4 +1,4 @@
-"""`groundstation eval`: the JSON of issue 2 item 4, checked against the engine and by hand."""
+"""`groundstation eval`: its JSON, checked against the engine and by hand."""
 
 from __future__ import annotations
 

@@ -1,2 +1,3 @@
 """Configuration: the scenario file (`scenario`), its [mission] (`mission`), [mission.agent]
-(`agent`) and the mission's bus key space (`keyspace`); the table checks are `protocols.tables`."""
+(`agent`), the mission's bus key space (`keyspace`), and a scenario checked for flight (`live`);
+the table checks are `protocols.tables`."""

@@ -1,7 +1,7 @@
 """Scenario files (TOML) -> typed, validated configuration.
 
 Sections: [domain], [density], [sensing], [controller], [[robots]]; capabilities add their own
-(each parses its table with `configtable.Table`). Any other section is an error.
+(each parses its table with `protocols.tables.Table`). Any other section is an error.
 """
 
 from __future__ import annotations

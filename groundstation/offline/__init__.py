@@ -1,2 +1,1 @@
-"""Offline tools: the closed-loop simulator, its run folder, figures, and separation measured
-from telemetry logs."""
+"""Offline tools: the closed-loop simulator, its run folder and its figures."""

@@ -35,7 +35,7 @@ class VehicleHeard:
     link: Link
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per position, and a frozen __init__ costs twice as much
 class PositionIn:
     """An accepted position of ``sysid`` (the control tick locks its phase to these)."""
 
