@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+from abc import ABC, abstractmethod
 from collections.abc import Hashable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,7 +71,7 @@ class TickStats:
     compute_ms: list[float] = field(default_factory=list)
 
 
-class LiveAdapter:
+class LiveAdapter(ABC):
     """Links, clock, recorder, heartbeat, tick schedule and event draining of one live run."""
 
     #: The adapter's name in its log lines.
@@ -107,6 +108,7 @@ class LiveAdapter:
         self._awaiting: set[int] = set()
 
     # -- what a subclass provides ---------------------------------------------------------------
+    @abstractmethod
     def _begin(self, now: float) -> None:
         """Build the cores (the clock runs)."""
 
@@ -114,26 +116,31 @@ class LiveAdapter:
         """Open what else the run needs before the links; background tasks to cancel at the end."""
         return []
 
+    @abstractmethod
     async def _close(self) -> None:
         """Close what `_open` opened."""
 
+    @abstractmethod
     def _up_line(self) -> str:
-        raise NotImplementedError
+        """The event-log line once everything is open."""
 
+    @abstractmethod
     def _finished(self) -> bool:
-        raise NotImplementedError
+        """Whether the run is over (the schedule stops)."""
 
+    @abstractmethod
     def _controlled(self) -> Iterable[int]:
         """The system ids whose positions the next tick waits for."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _tick(self, now: float) -> None:
-        raise NotImplementedError
+        """One control tick at mission time ``now``."""
 
     def _cores(self) -> Iterable[EventQueue]:
         """The event queues of the subclass's cores, drained after the network's."""
         return ()
 
+    @abstractmethod
     def _vehicle_heard(self, vehicle: VehicleState, link_index: int | None, now: float) -> None:
         """A new system id spoke on the link with index ``link_index`` in ``endpoints``."""
 
