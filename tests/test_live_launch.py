@@ -151,3 +151,19 @@ def test_a_started_mission_with_no_vehicle_heard_yet_waits() -> None:
     sup.started = True
     assert sup.step(0.1, fleet, CommandSender(own_sysid=255), lambda _s: False) == []
     assert sup.phase is SwarmPhase.WAITING
+
+
+def test_a_vehicle_whose_link_is_lost_while_the_mission_ends_is_reported() -> None:
+    s = Swarm()
+    s.sup.command("start", s.t, s.sender)
+    s.tick(3)
+    s.fly(1)
+    s.tick(3)
+    s.sup.command("land", s.t, s.sender)
+    assert s.sup.phase is SwarmPhase.ENDING
+    s.sup.events.drain()
+    assert s.phase(1) is Phase.AIRBORNE
+    s.sup.step(s.t + 0.1, s.fleet, s.sender, lambda sysid: sysid == 1)
+    assert s.phase(1) is Phase.FAILED
+    texts = [e.text for e in s.sup.events]
+    assert "vehicle 1 FAILED: link lost while the mission ends" in texts, texts

@@ -59,6 +59,7 @@ from protocols.bus.payload import Phase, StampClock, VehicleState
 from protocols.bus.query import target_sysid
 from protocols.bus.session import open_session
 from protocols.link_faults import Direction, LinkFaults, LinkShaper
+from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.link import Endpoint
 
 STATUS_PERIOD_S = 1.0
@@ -119,6 +120,7 @@ class Agent(LiveAdapter):
         self._publisher = None
         self._shaper = LinkShaper(options.faults, np.random.default_rng(options.fault_seed))
         self._status = None
+        self.session = None
         self._everyone_in_view = False
         d = scenario.problem.domain
         corners = self.frame.enu_from_domain(np.array([[d.x_min, d.y_min], [d.x_max, d.y_max]]))
@@ -166,7 +168,8 @@ class Agent(LiveAdapter):
         return [asyncio.create_task(self._statuses(), name="status")]
 
     async def _close(self) -> None:
-        self.session.close()
+        if self.session is not None:
+            self.session.close()
 
     def _up_line(self) -> str:
         return (f"agent up: robot {self.robot}, {self.endpoint}, bus {self.bus.mode} as mission "
@@ -180,7 +183,13 @@ class Agent(LiveAdapter):
         return () if self.sysid is None else (self.sysid,)
 
     def _cores(self) -> Iterable[EventQueue]:
-        return (self.coordinator.events, self.table.events)
+        life = self.coordinator.lifecycle  # its events wait there while the link is lost
+        return (self.coordinator.events, self.table.events,
+                *((life.events,) if life is not None else ()))  # fmt: skip
+
+    def send(self, sysid: int, msg: MAVLinkMessage) -> bool:
+        """Only to its own vehicle: another system id heard on its link is not ours."""
+        return sysid == self.sysid and super().send(sysid, msg)
 
     def land_now(self) -> None:
         """Land this agent's vehicle (an interrupt): the operator's `land` for it alone."""

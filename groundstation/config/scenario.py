@@ -171,16 +171,18 @@ def _raster(path: Path, field: str) -> np.ndarray:
 def _robots(data: object, domain: Rect) -> np.ndarray:
     if not isinstance(data, list) or not data:
         raise ConfigError("robots", "must be a non-empty array of tables ([[robots]])")
+    d = domain
     positions = []
     for i, item in enumerate(data):
         t = Table(item, f"robots[{i}]")
-        positions.append(check_array(t.raw("position"), t.field("position"), (3,)))
-        t.finish()
-    pos = np.array(positions)
-    for i in np.flatnonzero((pos[:, 2] <= 0) | ~domain.contains(pos[:, :2])):
-        x, y, z = pos[i]
-        field = f"robots[{i}].position"
+        position = check_array(t.raw("position"), t.field("position"), (3,))
+        x, y, z = position.tolist()
         if z <= 0:
-            raise ConfigError(field, f"altitude must be > 0 (Assumption 1), not {z:g}")
-        raise ConfigError(field, f"({x:g}, {y:g}) is outside the domain")
-    return pos
+            raise ConfigError(
+                t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}"
+            )
+        if not (d.x_min <= x <= d.x_max and d.y_min <= y <= d.y_max):  # Rect.contains, one point
+            raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
+        t.finish()
+        positions.append(position)
+    return np.array(positions)

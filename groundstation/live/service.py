@@ -161,6 +161,7 @@ class MissionService(LiveAdapter):
             self.stats.latency_ms.append(latency_ms)
         self._watch_health(tick, now)
         sup.observe(tick, now, self.sender)
+        self.flush_commands(now)
         self._record(tick, now, latency_ms, compute_ms, mode)
         if self.options.display is not None and self.stats.ticks % 3 == 0:
             self.options.display(self.table(now))

@@ -219,10 +219,10 @@ class Supervisor(StartPause):
             if link_lost(sysid):
                 if self.phase is SwarmPhase.ENDING and not life.done:
                     life.fail(now, "link lost while the mission ends")
-                continue
-            if pads is not None and life.phase is Phase.READY and life.configured:
-                self._launch_if_clear(sysid, pads, now)
-            out += [(sysid, m) for m in life.step(now, fleet.vehicles[sysid], sender)]
+            else:
+                if pads is not None and life.phase is Phase.READY and life.configured:
+                    self._launch_if_clear(sysid, pads, now)
+                out += [(sysid, m) for m in life.step(now, fleet.vehicles[sysid], sender)]
             self.events.extend(life.events.drain())
         self._advance(now, sender)
         return out

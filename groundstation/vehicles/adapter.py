@@ -118,7 +118,7 @@ class LiveAdapter(ABC):
 
     @abstractmethod
     async def _close(self) -> None:
-        """Close what `_open` opened."""
+        """Close what `_open` opened (also after an `_open` that failed part way)."""
 
     @abstractmethod
     def _up_line(self) -> str:
@@ -161,17 +161,17 @@ class LiveAdapter(ABC):
                     link = open_link(endpoint, self._on_messages, on_raw=on_raw,
                                      clock=self.clock.now)  # fmt: skip
                     self._link_index[link.name] = k
+                    self.links.append(link)  # closed in `finally` even if its start fails
                     await link.start()
-                    self.links.append(link)
                 self.event(now, self._up_line())
                 self.started.set()
                 tasks.append(asyncio.create_task(self._heartbeats(), name="gcs heartbeat"))
                 await self._schedule()
             finally:
                 await cancel_all(tasks)
+                await self._close()  # first: no operator command reaches a closing link
                 for link in self.links:
                     await link.close()
-                await self._close()
                 self.drain_events(self.clock.now())
 
     async def _schedule(self) -> None:
