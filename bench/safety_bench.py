@@ -71,10 +71,14 @@ def towards(pos: np.ndarray, goal: np.ndarray, speed: float) -> np.ndarray:
     return speed * u / np.maximum(norm, 1e-9) * np.minimum(1.0, norm)
 
 
-def ticks(cfg: SafetyConfig, n: int, count: int, speed: float, seed: int = 0) -> dict:
-    """A closed-loop run; times of every tick after the first three (setup and cold start)."""
+def ticks(
+    cfg: SafetyConfig, n: int, count: int, speed: float, seed: int = 0, rounds: int | None = None
+) -> dict:
+    """A closed-loop run; times of every tick after the first three (setup and cold start).
+    rounds: the filter's active-set steps (None: its default; 0: OSQP alone)."""
     domain, pos, goal = scene(n, seed, cfg.d_safe)
-    flt = SafetyFilter(cfg, domain, period_s=DT)
+    extra = {} if rounds is None else {"active_set_rounds": rounds}
+    flt = SafetyFilter(cfg, domain, period_s=DT, **extra)
     times, cpu, active = [], [], []
     for _ in range(count):
         u_nom = towards(pos, goal, speed * cfg.max_speed)
@@ -205,20 +209,24 @@ def main() -> None:
         f"{'mode':>14} {'N':>5} {'û/max_speed':>11} {'median':>9} {'(cpu)':>8} {'p90':>9} "
         f"{'max':>9} {'first':>8} {'active':>7}"
     )
-    targets = [
-        ("decentralized", 100, 2.0),
-        ("decentralized", 1000, 20.0),
-        ("centralized", 100, 20.0),
+    targets = [  # "OSQP alone": eq. 13 without the active-set pass, for comparison
+        ("decentralized", 100, 2.0, None),
+        ("decentralized", 100, 2.0, 0),
+        ("decentralized", 1000, 20.0, None),
+        ("decentralized", 1000, 20.0, 0),
+        ("centralized", 100, 20.0, None),
     ]
-    for mode, n, target in targets:
+    for mode, n, target, rounds in targets:
         for speed in (0.8, 1.2):  # 1.2: every robot also at its speed limit
-            r = best_of(runs, SafetyConfig(mode=mode), n, count, speed)
+            r = best_of(runs, SafetyConfig(mode=mode), n, count, speed, 0, rounds)
             verdict = "ok" if r["median_ms"] <= target else "MISSED"
+            label = "OSQP alone" if rounds == 0 else mode
             print(
-                f"{mode:>14} {n:>5} {speed:>11.1f} {r['median_ms']:>7.2f}ms {r['cpu_ms']:>6.2f}ms "
+                f"{label:>14} {n:>5} {speed:>11.1f} {r['median_ms']:>7.2f}ms {r['cpu_ms']:>6.2f}ms "
                 f"{r['p90_ms']:>7.2f}ms {r['max_ms']:>7.2f}ms {r['first_ms']:>6.1f}ms "
                 f"{100 * r['active']:>6.0f}%  target ≤ {target:g} ms: {verdict} "
-                f"(setups {r['counters'].setups}, infeasible {r['counters'].infeasible})"
+                f"(setups {r['counters'].setups}, infeasible {r['counters'].infeasible}, "
+                f"solved without OSQP {r['counters'].exact})"
             )
 
     print("\nAgainst the Robotarium barrier certificate: α = 100·h³, the same states (pairs")

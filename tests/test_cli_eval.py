@@ -172,6 +172,33 @@ def test_json_layout_keeps_flat_arrays_on_one_line() -> None:
     assert json.loads(to_json(doc)) == doc
 
 
+def test_a_list_of_records_is_written_as_each_record_alone() -> None:
+    """Dicts with the same keys (the robots) are written column by column: the same text as one
+    dict at a time, for every kind of value a column may hold."""
+    rows = [
+        {
+            "a%s": 1.5 * i,
+            "p": [1.0, 2, -3e-300],
+            "c": None if i % 2 else [0.5, 0.25],
+            "d": {"x": [i], "y": {}},
+            "s": 'é"\n',
+            "b": i == 2,
+            "e": [],
+            "n": 10**20,
+            "f": [True, None],
+        }
+        for i in range(4)
+    ]
+    one_at_a_time = "[\n" + ",\n".join("  " + to_json(row, "  ") for row in rows) + "\n]"
+    assert to_json(rows) == one_at_a_time
+    assert json.loads(to_json(rows)) == rows
+    assert to_json([{}, {}]) == "[\n  {},\n  {}\n]"
+    with pytest.raises(ValueError, match="JSON compliant"):
+        to_json([{"p": [1.0, 2.0]}, {"p": [math.nan, 2.0]}])
+    with pytest.raises(ValueError, match="JSON compliant"):
+        to_json([{"h": 1.0}, {"h": math.inf}])
+
+
 @pytest.mark.parametrize("bad", [math.nan, [1.0, math.inf], {"x": [1, -math.inf]}, [[math.nan]]])
 def test_json_refuses_non_finite_numbers(bad: object) -> None:
     with pytest.raises(ValueError, match="JSON compliant"):

@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from groundstation.cli import main
+from groundstation.config.scenario import load_scenario
 
 VALID = """\
 [domain]
@@ -180,6 +182,21 @@ CASES = [
         "robots[1].position: altitude must be > 0 (Assumption 1), not -0.5",
     ),
     (
+        "not finite in a position",
+        edit("position = [0.1, -0.75, 0.8]", "position = [0.1, -0.75, nan]"),
+        "robots[1].position[2]: must be finite, got nan",
+    ),
+    (
+        "boolean in a position",
+        edit("position = [0.1, -0.75, 0.8]", "position = [0.1, true, 0.8]"),
+        "robots[1].position[1]: must be a number, got a boolean",
+    ),
+    (
+        "robot that is not a table",
+        "robots = [1]\n" + VALID[: VALID.index("[[robots]]")],
+        "robots[0]: must be a table, got an integer",
+    ),
+    (
         "robot outside the domain",
         edit("position = [-0.35, -0.8, 0.3]", "position = [-1.7, -0.8, 0.3]"),
         "robots[0].position: (-1.7, -0.8) is outside the domain",
@@ -337,6 +354,39 @@ def test_unreadable_scenario_files(tmp_path: Path, capsys: pytest.CaptureFixture
     bad.write_bytes(b"\xff\xfe[domain]\n")
     status, _, err = run_cli(["eval", str(bad)], capsys)
     assert_one_line_error(status, err, f"{bad}: not valid TOML (not UTF-8 text)")
+
+
+def test_the_first_bad_robot_in_file_order_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Robots are checked as one array, and the first one with an error, of any kind, is
+    named, as a robot-by-robot check would."""
+    head = VALID[: VALID.index("[[robots]]")]
+
+    def robots(*lines: str) -> Path:
+        return write(tmp_path, head + "".join(f"[[robots]]\n{line}\n" for line in lines))
+
+    fine = "position = [0.1, -0.9, 0.5]"
+    low, far = "position = [0.1, -0.6, 0.0]", "position = [9.0, -0.3, 0.5]"
+    typo = "position = [0.1, -0.3, 0.5]\nspeed = 1"
+    status, _, err = run_cli(["eval", str(robots(fine, low, typo, fine))], capsys)
+    message = "robots[1].position: altitude must be > 0 (Assumption 1), not 0"
+    assert_one_line_error(status, err, message)
+    status, _, err = run_cli(["eval", str(robots(fine, typo, far, low))], capsys)
+    assert_one_line_error(status, err, "robots[1].speed: unknown key")
+    positions = load_scenario(robots(fine, "position = [0, -0.6, 1]", fine)).positions
+    assert positions.tolist() == [[0.1, -0.9, 0.5], [0.0, -0.6, 1.0], [0.1, -0.9, 0.5]]
+
+
+def test_a_toml_syntax_error_is_worded_as_tomllib_words_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = VALID.replace("gain = 1.0", "gain = [1.0,")
+    with pytest.raises(tomllib.TOMLDecodeError) as expected:
+        tomllib.loads(text)
+    status, _, err = run_cli(["eval", str(write(tmp_path, text))], capsys)
+    path = tmp_path / "scenario.toml"
+    assert_one_line_error(status, err, f"{path}: not valid TOML ({expected.value})")
 
 
 def test_simulate_validates_the_scenario_too(

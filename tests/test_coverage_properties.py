@@ -177,3 +177,25 @@ def test_no_robots():
     s = evaluate(problem(), np.zeros((0, 3)))
     assert s.H == 0.0
     assert s.u_nominal.shape == (0, 3)
+
+
+@pytest.mark.parametrize("density", ["paper", "raster"])
+def test_the_arc_integrals_do_not_depend_on_their_blocks(monkeypatch, density: str) -> None:
+    """The quadrature runs in blocks of pieces (`engine._CHUNK`); any block size gives the same
+    numbers, including blocks that split one robot's pieces (to round-off: BLAS may sum a
+    block's nodes in another order)."""
+    rng = np.random.default_rng(5)
+    pos = np.column_stack(
+        [rng.uniform(-1.6, 1.6, 40), rng.uniform(-1.0, 1.0, 40), rng.uniform(0.2, 0.8, 40)]
+    )
+    prob = problem("paper")
+    if density == "raster":
+        prob = replace(prob, density=raster_density())
+    whole = evaluate(prob, pos)
+    monkeypatch.setattr("groundstation.coverage.engine._CHUNK", 7)
+    blocks = evaluate(prob, pos)
+    assert blocks.H == pytest.approx(whole.H, rel=1e-14)
+    for name in ("mass", "boundary_mass", "boundary_centroid", "gradient", "u_nominal"):
+        np.testing.assert_allclose(
+            getattr(blocks, name), getattr(whole, name), rtol=1e-12, atol=1e-16, err_msg=name
+        )

@@ -17,6 +17,7 @@ from scipy.optimize import nnls
 from groundstation.coverage.domain import Rect
 from groundstation.safety import FilterStatus, SafetyConfig, SafetyFilter
 from groundstation.safety.barriers import SPEED_POLYGON_SIDES, ClassK, redundancy_radius
+from groundstation.safety.filter import ACTIVE_SET_ROUNDS
 
 DOMAIN = Rect(-1.5, 1.5, -1.2, 1.2)
 TAN = math.tan(math.radians(30.0))
@@ -115,13 +116,15 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("rounds", [ACTIVE_SET_ROUNDS, 0])
 @pytest.mark.parametrize(("seed", "cfg"), CASES)
-def test_decentralized_equals_cvxopt_per_robot(seed: int, cfg: SafetyConfig) -> None:
+def test_decentralized_equals_cvxopt_per_robot(seed: int, cfg: SafetyConfig, rounds: int) -> None:
+    """Through the active-set pass (the default), and through OSQP alone (rounds 0)."""
     rng = np.random.default_rng(seed)
     print(f"seed {seed}")
     pos = spread(rng, 14, 1.02 * cfg.d_safe)
     radii = pos[:, 2] * TAN
-    flt = SafetyFilter(cfg, DOMAIN, period_s=DT)
+    flt = SafetyFilter(cfg, DOMAIN, period_s=DT, active_set_rounds=rounds)
     for tick in range(3):  # the pattern is reused; neighbour sets change between ticks
         pos_t = pos + tick * 0.03 * rng.normal(size=pos.shape)
         u_nom = crowding(rng, pos_t, 1.5)
@@ -134,6 +137,7 @@ def test_decentralized_equals_cvxopt_per_robot(seed: int, cfg: SafetyConfig) -> 
             if res.status[i] == FilterStatus.INACTIVE:
                 np.testing.assert_array_equal(res.u_safe[i], u_nom[i])
     assert flt.counters.setups <= 2
+    assert (flt.counters.exact > 0) == (rounds > 0)
 
 
 def test_filter_robot_matches_the_fleet() -> None:
@@ -292,12 +296,13 @@ def test_inside_d_safe_but_escapable_is_exact() -> None:
 
 def test_untrusted_solver_result_hovers() -> None:
     """If OSQP cannot finish (here: a real solve with an iteration budget of 1), every robot that
-    needed the QP gets u = 0 and is flagged; robots already safe keep û."""
+    needed the QP gets u = 0 and is flagged; robots already safe keep û. (Without the
+    active-set pass, which would solve them before OSQP.)"""
     rng = np.random.default_rng(3)
     cfg = SafetyConfig()
     pos = spread(rng, 8, 1.05 * cfg.d_safe)
     u_nom = crowding(rng, pos, 1.5)
-    flt = SafetyFilter(cfg, DOMAIN, period_s=DT)
+    flt = SafetyFilter(cfg, DOMAIN, period_s=DT, active_set_rounds=0)
     flt.filter(pos, -u_nom, pos[:, 2] * TAN)  # sets up the problem; its solution is far off
     first = SafetyFilter(cfg, DOMAIN, period_s=DT).filter(pos, u_nom, pos[:, 2] * TAN)
     flt._fleet_qp._solver.update_settings(max_iter=1)
@@ -315,9 +320,10 @@ def test_untrusted_solver_result_hovers() -> None:
 
 def test_pattern_grows_only_when_needed() -> None:
     """Slots are placeholders when unused: changing neighbours reuse the OSQP setup; a robot
-    with more neighbours than the capacity makes it set up again, larger."""
+    with more neighbours than the capacity makes it set up again, larger. (OSQP alone: the
+    active-set pass would solve these without it.)"""
     cfg = SafetyConfig()
-    flt = SafetyFilter(cfg, DOMAIN, period_s=DT)
+    flt = SafetyFilter(cfg, DOMAIN, period_s=DT, active_set_rounds=0)
     radii = np.full(4, 0.1)
     line = np.array([[-1.0, 0.0, 1.0], [-0.6, 0.0, 1.0], [0.6, 0.0, 1.0], [1.0, 0.0, 1.0]])
     closing = np.array([[1.0, 0, 0], [-1.0, 0, 0], [1.0, 0, 0], [-1.0, 0, 0]])

@@ -67,6 +67,10 @@ def to_json(value: object, indent: str = "") -> str:
     if isinstance(value, list):
         if not value:
             return "[]"
+        if type(value[0]) is dict and all(
+            type(v) is dict and v.keys() == value[0].keys() for v in value
+        ):
+            return _records(value, indent)
         if any(isinstance(v, dict | list) for v in value):
             inner = indent + "  "
             items = [inner + to_json(v, inner) for v in value]
@@ -79,6 +83,43 @@ def to_json(value: object, indent: str = "") -> str:
             raise ValueError(f"Out of range float values are not JSON compliant: {value!r}")
         return "[" + text + "]"
     return _scalar(value)
+
+
+def _records(rows: list[dict], indent: str) -> str:
+    """A list of dicts with the same keys (the robots), as `to_json` writes it, column by
+    column: each value rendered once, then every dict filled into one template."""
+    inner = indent + "  "
+    field = inner + "  "
+    keys = list(rows[0])
+    if not keys:
+        return "[\n" + ",\n".join([inner + "{}"] * len(rows)) + "\n" + indent + "]"
+    columns = [_column([row[k] for row in rows], field) for k in keys]
+    template = (
+        inner + "{\n"
+        + ",\n".join(field + _key(k).replace("%", "%%") + ": %s" for k in keys)
+        + "\n" + inner + "}"
+    )  # fmt: skip
+    filled = [template % values for values in zip(*columns, strict=True)]
+    return "[\n" + ",\n".join(filled) + "\n" + indent + "]"
+
+
+def _column(values: list, indent: str) -> list[str]:
+    """`to_json` of each value, with the common cases (coordinates, floats) inline."""
+    out = []
+    for v in values:
+        if type(v) is list and v:
+            try:
+                text = ", ".join(map(float.__repr__, v))
+            except TypeError:
+                text = ""
+            if text and "n" not in text:
+                out.append("[" + text + "]")
+                continue
+        elif type(v) is float and math.isfinite(v):
+            out.append(float.__repr__(v))
+            continue
+        out.append(to_json(v, indent))
+    return out
 
 
 def _key(key: object) -> str:

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import rtoml
 
 from groundstation.config.mission import MissionConfig, parse_mission
 from groundstation.coverage.density import Density, GaussianMixture, Raster, Uniform
@@ -40,7 +41,7 @@ def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario file; raises ConfigError naming the field and the reason."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = read_toml(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(str(path), "file not found") from None
     except OSError as err:
@@ -50,6 +51,16 @@ def load_scenario(path: str | Path) -> Scenario:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(str(path), f"not valid TOML ({err})") from None
     return parse_scenario(data, path)
+
+
+def read_toml(text: str) -> dict:
+    """TOML text as a dict: rtoml (a 1000-robot file in 1 ms, tomllib takes 12), and tomllib
+    where rtoml refuses the text, so a syntax error reads as tomllib words it (line and column),
+    and text only tomllib accepts still loads."""
+    try:
+        return rtoml.loads(text)
+    except rtoml.TomlParsingError:
+        return tomllib.loads(text)
 
 
 def parse_scenario(data: dict, path: Path) -> Scenario:
@@ -171,18 +182,44 @@ def _raster(path: Path, field: str) -> np.ndarray:
 def _robots(data: object, domain: Rect) -> np.ndarray:
     if not isinstance(data, list) or not data:
         raise ConfigError("robots", "must be a non-empty array of tables ([[robots]])")
+    # The common case, {position = [x, y, z]} with plain numbers, is checked as one array; every
+    # other robot, and any whose values fail those checks, goes through `_robot` in file order,
+    # which names the first error exactly as it would have alone.
+    plain = [_plain(item) for item in data]
+    positions = np.array(
+        [item["position"] if ok else (0.0, 0.0, 1.0) for item, ok in zip(data, plain, strict=True)],
+        dtype=float,
+    )
+    x, y, z = positions.T
     d = domain
-    positions = []
-    for i, item in enumerate(data):
-        t = Table(item, f"robots[{i}]")
-        position = check_array(t.raw("position"), t.field("position"), (3,))
-        x, y, z = position.tolist()
-        if z <= 0:
-            raise ConfigError(
-                t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}"
-            )
-        if not (d.x_min <= x <= d.x_max and d.y_min <= y <= d.y_max):  # Rect.contains, one point
-            raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
-        t.finish()
-        positions.append(position)
-    return np.array(positions)
+    inside = (d.x_min <= x) & (x <= d.x_max) & (d.y_min <= y) & (y <= d.y_max)
+    good = np.array(plain) & np.all(np.isfinite(positions), axis=1) & (z > 0) & inside
+    for i in np.flatnonzero(~good).tolist():
+        positions[i] = _robot(data[i], i, domain)
+    return positions
+
+
+def _plain(item: object) -> bool:
+    """Whether a robot is a table with only a position of three ints or floats."""
+    if type(item) is not dict or len(item) != 1:
+        return False
+    position = item.get("position")
+    return (
+        type(position) is list
+        and len(position) == 3
+        and all(type(v) is float or type(v) is int for v in position)
+    )
+
+
+def _robot(item: object, i: int, domain: Rect) -> np.ndarray:
+    """One robot's position, checked field by field; raises ConfigError naming the first error."""
+    d = domain
+    t = Table(item, f"robots[{i}]")
+    position = check_array(t.raw("position"), t.field("position"), (3,))
+    x, y, z = position.tolist()
+    if z <= 0:
+        raise ConfigError(t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}")
+    if not (d.x_min <= x <= d.x_max and d.y_min <= y <= d.y_max):  # Rect.contains, one point
+        raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
+    t.finish()
+    return position

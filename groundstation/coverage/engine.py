@@ -188,16 +188,7 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     covered = np.where(coincident[owner], nb_o < owner[:, None], covered)
     W, W_without = _exclusive_products(np.where(covered, miss_ext[nb_o], 1.0))  # (P,), (P, K)
 
-    # Gauss-Legendre along every piece.
-    theta = mid[:, None] + half[:, None] * nodes  # (P, G)
-    cos_t, sin_t = np.cos(theta), np.sin(theta)
-    x = p[owner, 0, None] + rr[:, None] * cos_t
-    y = p[owner, 1, None] + rr[:, None] * sin_t
-    phi, Phi = density.value_and_cum_x(x, y)
-    scale = half * rr  # ds = r dθ
-    I_phi = scale * (phi @ weights)
-    I_F = scale * ((Phi * cos_t) @ weights)  # ∫ Φ dy with dy = r cos θ dθ
-    I_rel = (scale * rr)[:, None] * np.stack([(phi * cos_t) @ weights, (phi * sin_t) @ weights], -1)
+    I_phi, I_F, I_rel = _arc_integrals(density, p[owner], rr, mid, half, nodes, weights)
 
     def per_circle(values: np.ndarray, index: np.ndarray = owner) -> np.ndarray:
         # astype: bincount of an empty selection comes back as integers
@@ -239,6 +230,37 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
         gradient=gradient,
         u_nominal=gain[:, None] * gradient,
     )
+
+
+_CHUNK = 2048  # pieces per block of `_arc_integrals`: its (pieces, nodes) arrays stay in cache
+
+
+def _arc_integrals(
+    density: Density,
+    centre: np.ndarray,
+    r: np.ndarray,
+    mid: np.ndarray,
+    half: np.ndarray,
+    nodes: np.ndarray,
+    weights: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Gauss-Legendre along every piece of arc (centre (P, 2), radius r, angles mid ± half):
+    ∫ φ ds, ∫ Φ dy and ∫ (q − centre) φ ds (P, 2), in blocks of _CHUNK pieces."""
+    I_phi, I_F, I_rel = np.empty(len(r)), np.empty(len(r)), np.empty((len(r), 2))
+    for k in range(0, len(r), _CHUNK):
+        s = slice(k, k + _CHUNK)
+        theta = mid[s, None] + half[s, None] * nodes  # (chunk, G)
+        cos_t, sin_t = np.cos(theta), np.sin(theta)
+        rr = r[s, None]
+        phi, Phi = density.value_and_cum_x(
+            centre[s, 0, None] + rr * cos_t, centre[s, 1, None] + rr * sin_t
+        )
+        scale = half[s] * r[s]  # ds = r dθ
+        I_phi[s] = scale * (phi @ weights)
+        I_F[s] = scale * ((Phi * cos_t) @ weights)  # ∫ Φ dy with dy = r cos θ dθ
+        I_rel[s, 0] = scale * r[s] * ((phi * cos_t) @ weights)
+        I_rel[s, 1] = scale * r[s] * ((phi * sin_t) @ weights)
+    return I_phi, I_F, I_rel
 
 
 def _right_edge(

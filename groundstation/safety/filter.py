@@ -18,6 +18,11 @@ pairs closer than the redundancy radius r* (farther ones are implied by the spee
 PAIR_MARGIN = 1e-9 more than the barrier condition where that keeps u = 0 feasible, so round-off
 cannot leave a pair on the wrong side.
 
+Solvers. Eq. 13's QPs are per robot: the batched active-set method of `active_set` solves them
+first, and a result is used only when it meets its KKT conditions to 1e-9 (then it is the
+optimum); robots it has not finished after `active_set_rounds` steps go to OSQP (`qp`), as do
+eq. 12's coupled rows.
+
 Per robot result:
 - "inactive": û_i already satisfies every row; u_safe = û_i exactly (decentralized), or the
   centralized solution moved it by less than 1e-7·max(1, ‖û_i‖∞);
@@ -61,6 +66,7 @@ import numpy as np
 
 from groundstation.coverage.domain import Rect
 from groundstation.coverage.neighbours import pairs_within
+from groundstation.safety.active_set import solve_blocks
 from groundstation.safety.barriers import (
     BoxBounds,
     ClassK,
@@ -77,7 +83,14 @@ from groundstation.safety.barriers import (
 )
 from groundstation.safety.config import SafetyConfig
 from groundstation.safety.obstacles import Obstacles, ObstacleTerms, obstacle_terms
-from groundstation.safety.qp import PLACEHOLDER, SOLVED_INACCURATE, VARS, QPSolution, SlotQP
+from groundstation.safety.qp import (
+    PLACEHOLDER,
+    SLACK_WEIGHT,
+    SOLVED_INACCURATE,
+    VARS,
+    QPSolution,
+    SlotQP,
+)
 
 ACCEPT_TOL = 1e-6  # largest row violation (speed units) accepted from OSQP
 # Pair rows ask for this much more (speed units, see `_with_margin`), so that round-off in a
@@ -86,6 +99,7 @@ PAIR_MARGIN = 1e-9
 SLACK_TOL = 1e-6  # σ_i above this marks the robot infeasible
 SLACK_COST = 1e3  # c_i = SLACK_COST·(v + ‖û_i‖)
 UNCHANGED_TOL = 1e-7  # centralized: ‖u_i − û_i‖∞ below this·max(1, ‖û_i‖∞) counts as inactive
+ACTIVE_SET_ROUNDS = 16  # eq. 13: steps of the active-set pass before OSQP takes over a robot
 _GROWTH = 1.25  # eq. 13: slot capacity grows by this factor when a tick needs more
 _LOOKAHEAD_S = 0.25  # eq. 12: slots cover the pairs that may need a row this soon
 
@@ -104,7 +118,8 @@ class FilterCounters:
     """Cumulative since the filter was made; robot counts are robot-ticks."""
 
     ticks: int = 0
-    solves: int = 0  # OSQP solves (ticks where every û was already safe need none)
+    solves: int = 0  # OSQP solves (none on ticks where û was safe or the active-set pass did all)
+    exact: int = 0  # robot-ticks of eq. 13 solved by the active-set pass, without OSQP
     setups: int = 0  # OSQP setups: the first solve, and when the pattern had to grow
     active: int = 0
     infeasible: int = 0  # robot-ticks on a fallback, slack or hover
@@ -158,15 +173,21 @@ class SafetyFilter:
         *,
         period_s: float | None = None,
         max_clearance: float = 0.0,
+        active_set_rounds: int = ACTIVE_SET_ROUNDS,
     ) -> None:
         """``max_clearance``: the largest per-robot clearance `filter` will be given (units);
-        the neighbour reach and r* are sized for pairs that keep d_safe + 2·max_clearance."""
+        the neighbour reach and r* are sized for pairs that keep d_safe + 2·max_clearance.
+        ``active_set_rounds``: eq. 13's steps of the active-set pass (`active_set`) before a
+        robot goes to OSQP; 0 sends every robot to OSQP."""
         if period_s is not None and not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s must be positive, got {period_s}")
         if not (math.isfinite(max_clearance) and max_clearance >= 0):
             raise ValueError(f"max_clearance must be ≥ 0, got {max_clearance}")
+        if active_set_rounds < 0:
+            raise ValueError(f"active_set_rounds must be ≥ 0, got {active_set_rounds}")
         self.config = config
         self.max_clearance = max_clearance
+        self.active_set_rounds = active_set_rounds
         self.fence = config.fence(domain)
         self.alpha = ClassK(config.alpha, config.alpha_gain, period_s)
         self.polygon = SpeedPolygon.inscribed(config.max_speed)
@@ -325,6 +346,75 @@ class SafetyFilter:
             return self._result(u_nom.copy(), barrier, code, np.zeros(n))
 
         degree = np.bincount(rows.ego, minlength=n)
+        cost = self._cost(u_nom)
+        box_lo, box_hi = self._box_rows(box, candidates)
+        x, trusted = np.zeros((n, VARS)), np.zeros(n, dtype=bool)
+        if self.active_set_rounds:
+            which = np.flatnonzero(~feasible)
+            x[which], trusted[which] = self._exact(rows, degree, cost, box_lo, box_hi, which)
+            self._count(exact=int(trusted.sum()))
+        rest = ~feasible & ~trusted
+        if rest.any():
+            qp = self._slot_qp(n, degree, fleet)
+            x_qp, trusted_qp = self._osqp(qp, rows, degree, cost, box_lo, box_hi, rest)
+            x[rest], trusted[rest] = x_qp[rest], trusted_qp[rest]
+        u, slack = x[:, :3].copy(), np.maximum(x[:, 3], 0.0)
+        hover = ~trusted & ~feasible
+        u[hover] = 0.0
+        slack[hover] = 0.0
+        u[feasible] = u_nom[feasible]  # the optimum is û itself
+        relaxed = ~hover & ~feasible & (slack > SLACK_TOL)
+        code[relaxed | hover] = 2
+        self._count(relaxed=int(relaxed.sum()), hovered=int(hover.sum()))
+        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0), solo)
+
+    def _exact(
+        self,
+        rows: _Rows,
+        degree: np.ndarray,
+        cost: np.ndarray,
+        box_lo: np.ndarray,
+        box_hi: np.ndarray,
+        which: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 13 for the robots `which` by the active-set method: (x (M, VARS), verified (M,)).
+
+        Each block has the rows of `qp` in its order (σ, u_z, the speed polygon, then the
+        robot's slots) and starts from a feasible point: u in its box rows nearest 0 (0 unless
+        the robot is outside them; the speed polygon always holds it, see `barriers`), σ as
+        small as its slots allow (0 unless the slack is on).
+        """
+        m, box = len(which), box_lo.shape[1]
+        local = np.full(len(degree), -1)
+        local[which] = np.arange(m)
+        mine = local[rows.ego] >= 0
+        ego = local[rows.ego[mine]]
+        order = np.argsort(ego, kind="stable")
+        ego = ego[order]
+        count = np.bincount(ego, minlength=m)
+        rank = np.arange(len(ego)) - np.concatenate([[0], np.cumsum(count)[:-1]])[ego]
+        width = box + int(count.max(initial=0))
+        A = np.zeros((m, width, VARS))
+        A[:, 0, 3] = 1.0  # σ
+        A[:, 1, 2] = 1.0  # u_z
+        A[:, 2:box, :2] = self.polygon.normals
+        A[ego, box + rank, :3] = rows.normal[mine][order]
+        A[ego, box + rank, 3] = 1.0
+        lo, hi = np.full((m, width), -np.inf), np.full((m, width), np.inf)
+        lo[:, :box], hi[:, :box] = box_lo[which], box_hi[which]
+        lo[ego, box + rank] = rows.bound[mine][order]
+        start = np.zeros((m, VARS))
+        for axis, col in ((0, 2 + self.polygon.x_row), (1, 2 + self.polygon.y_row), (2, 1)):
+            start[:, axis] = np.clip(0.0, lo[:, col], hi[:, col])
+        slot_values = (A[:, box:, :3] @ start[:, :3, None])[..., 0]
+        need = np.max(lo[:, box:] - slot_values, axis=1, initial=0.0)
+        start[:, 3] = np.where(hi[:, 0] > 0.0, need, 0.0)
+        p_diag = np.array([2.0, 2.0, 2.0, 2.0 * SLACK_WEIGHT])
+        return solve_blocks(A, lo, hi, cost[which], p_diag, start, self.active_set_rounds)
+
+    def _slot_qp(self, n: int, degree: np.ndarray, fleet: bool) -> SlotQP:
+        """The eq. 13 OSQP problem, kept between ticks; set up again when a robot needs more
+        slots than it has."""
         qp = self._fleet_qp if fleet else self._robot_qp
         qp = qp if qp is not None and qp.n == n else None
         need = int(degree.max(initial=0))
@@ -341,6 +431,19 @@ class SafetyFilter:
                 self._fleet_qp = qp
             else:
                 self._robot_qp = qp
+        return qp
+
+    def _osqp(
+        self,
+        qp: SlotQP,
+        rows: _Rows,
+        degree: np.ndarray,
+        cost: np.ndarray,
+        box_lo: np.ndarray,
+        box_hi: np.ndarray,
+        needed: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Eq. 13 on OSQP for the robots `needed`: x (N, VARS) and which robots to trust."""
         order = np.argsort(rows.ego, kind="stable")
         ego = rows.ego[order]
         first_slot = np.concatenate([[0], np.cumsum(qp.slot_count)[:-1]])
@@ -350,23 +453,10 @@ class SafetyFilter:
         values[slot, :3] = rows.normal[order]
         slot_lo = np.full(qp.slots, -np.inf)
         slot_lo[slot] = rows.bound[order]
-
-        sol = qp.solve(
-            self._cost(u_nom),
-            *self._box_rows(box, candidates),
-            slot_lo,
-            values,
-            ~feasible,
-        )
-        u, slack, trusted = self._accept(sol, n)
-        hover = ~trusted & ~feasible
-        u[hover] = 0.0
-        slack[hover] = 0.0
-        u[feasible] = u_nom[feasible]  # the optimum is û itself
-        relaxed = ~hover & ~feasible & (slack > SLACK_TOL)
-        code[relaxed | hover] = 2
-        self._count(solves=1, relaxed=int(relaxed.sum()), hovered=int(hover.sum()))
-        return self._result(u, barrier, code, np.where(relaxed, slack, 0.0), solo)
+        sol = qp.solve(cost, box_lo, box_hi, slot_lo, values, needed)
+        self._count(solves=1)
+        u, slack, trusted = self._accept(sol, qp.n)
+        return np.column_stack([u, slack]), trusted
 
     # -- eq. 12 ---------------------------------------------------------------------------------
 

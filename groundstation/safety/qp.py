@@ -37,11 +37,19 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from groundstation.safety.active_set import (
+    EQUAL,
+    LOWER,
+    UNUSED,
+    UPPER,
+    solve_kkt,
+    verify,
+)
+
 VARS = 4  # u_x, u_y, u_z, σ
 SLACK_WEIGHT = 1.0  # w, keeps the problem strictly convex in σ
 PLACEHOLDER = np.array([0.5, 0.5, 0.5, 1.0])  # any nonzero values: the row is unbounded
 EPS_LADDER = (1e-2, 1e-4, 1e-6, 1e-9)  # ADMM tolerances, tried in turn until verified
-KKT_TOL = 1e-9  # primal and dual-sign tolerance of a verified block polish
 _APART = 0.25  # unverified blocks up to this fraction of the problem are solved on their own
 # OSQP divides the cost by about its largest entry ‖q‖∞ (its cost scaling), so the Hessian 2I
 # becomes about 2/‖q‖∞; ADMM converged fastest with ρ near that (profiled at several speeds
@@ -381,10 +389,9 @@ class SlotQP:
         """For the robots `which`: solve the KKT system on the active set guessed from (x, y).
 
         OSQP's rule guesses the active set: a row is at its lower bound if (Ax − l) < −y, at its
-        upper bound if (u − Ax) < y, and an equality row always. With P diagonal the KKT system
-        gives ν = −(A P⁻¹ Aᵀ)⁻¹ (b + A P⁻¹ q) and x = −P⁻¹ (q + Aᵀν). The result is verified:
-        every row within KKT_TOL, the active rows met, ν of the right sign. Returns (x, verified)
-        for the robots `which`.
+        upper bound if (u − Ax) < y, and an equality row always; `active_set.solve_kkt` solves
+        the KKT system on it and `active_set.verify` checks the result (every row within
+        KKT_TOL, the active rows met, ν of the right sign). Returns (x, verified) for `which`.
         """
         R = self._block_rows.shape[1]
         A = np.zeros(self.n * R * VARS)
@@ -408,23 +415,11 @@ class SlotQP:
         pick = np.argsort(priority, axis=1, kind="stable")[:, :VARS]
         r = np.arange(len(which))[:, None]
         chosen = active[r, pick]
-        Aa = A[r, pick] * chosen[..., None]
-        at_lower, at_upper = lower[r, pick] & chosen, upper[r, pick] & chosen
-        ba = np.where(at_lower, lo[r, pick], np.where(at_upper, hi[r, pick], 0.0))
-        p_inv = 1.0 / self._p_diag[:VARS]
-        Ap = Aa * p_inv
-        AaT = Aa.transpose(0, 2, 1)
-        G = Ap @ AaT + np.eye(VARS) * ~chosen[:, None, :]  # unused slots: ν = 0
-        rhs = -(ba + (Ap @ qs[..., None])[..., 0])
-        try:
-            nu = np.linalg.solve(G, rhs[..., None])[..., 0]
-        except np.linalg.LinAlgError:  # dependent active rows somewhere: least squares for all
-            nu = (np.linalg.pinv(G) @ rhs[..., None])[..., 0]
-        xp = -(qs + (AaT @ nu[..., None])[..., 0]) * p_inv
-        axp = (A @ xp[..., None])[..., 0]
-        feasible = np.all((axp >= lo - KKT_TOL) & (axp <= hi + KKT_TOL), axis=1)
-        met = np.all(~chosen | (np.abs(axp[r, pick] - ba) <= KKT_TOL), axis=1)
-        free = equal[r, pick]
-        sign_ok = (free | ~at_lower | (nu <= KKT_TOL)) & (free | ~at_upper | (nu >= -KKT_TOL))
-        verified = feasible & met & np.all(sign_ok, axis=1)
-        return xp, verified & np.all(np.isfinite(xp), axis=1)
+        side = np.where(
+            chosen,
+            np.where(equal[r, pick], EQUAL, np.where(lower[r, pick], LOWER, UPPER)),
+            UNUSED,
+        )
+        b = np.where(side == UPPER, hi[r, pick], lo[r, pick])
+        xp, nu = solve_kkt(A[r, pick], chosen, b, qs, 1.0 / self._p_diag[:VARS])
+        return xp, verify(A, lo, hi, xp, pick, side, nu)
