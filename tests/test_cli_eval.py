@@ -193,6 +193,8 @@ def test_a_list_of_records_is_written_as_each_record_alone() -> None:
     assert to_json(rows) == one_at_a_time
     assert json.loads(to_json(rows)) == rows
     assert to_json([{}, {}]) == "[\n  {},\n  {}\n]"
+    swapped = [{"a": 1.0, "b": 2.0}, {"b": 3.0, "a": 4.0}]  # other key order: each as written
+    assert to_json(swapped) == "[\n" + ",\n".join("  " + to_json(r, "  ") for r in swapped) + "\n]"
     with pytest.raises(ValueError, match="JSON compliant"):
         to_json([{"p": [1.0, 2.0]}, {"p": [math.nan, 2.0]}])
     with pytest.raises(ValueError, match="JSON compliant"):

@@ -197,3 +197,42 @@ def test_corners_of_the_speed_polygon_and_the_fence() -> None:
     np.testing.assert_allclose(res.u_safe, ref.u_safe, atol=1e-7)
     corner = cfg.max_speed * np.array([math.cos(vertex), math.sin(vertex)])  # circumradius
     np.testing.assert_allclose(res.u_safe[0], [*corner, 0.0], atol=1e-12)
+
+
+def test_repeated_rows_and_a_costly_slack_still_finish() -> None:
+    """Degenerate blocks: every inequality row given twice (two neighbours at one place), and q
+    of the slack's size (1e4), whose round-off once let a row of W block again or join W twice."""
+    rng = np.random.default_rng(3)
+    p_diag = np.array([2.0, 2.0, 2.0, 2.0])
+    A, lo, hi, q, start = random_blocks(rng, 40, 6)
+    A, lo, hi = (np.concatenate([a, a[:, 1:]], axis=1) for a in (A, lo, hi))
+    q[:, 3] = 1e4
+    x, solved = solve_blocks(A, lo, hi, q, p_diag, start, rounds=40)
+    assert solved.all()
+    for k in range(len(x)):
+        ref = cvxopt_block(A[k, :6], lo[k, :6], hi[k, :6], q[k], p_diag)
+        np.testing.assert_allclose(x[k], ref, atol=1e-6, err_msg=f"block {k}")
+
+
+def test_a_block_with_fewer_rows_than_variables() -> None:
+    A = np.zeros((1, 2, 4))
+    A[0, 0, 0] = 1.0
+    lo, hi = np.array([[1.0, -np.inf]]), np.array([[np.inf, np.inf]])
+    x, solved = solve_blocks(A, lo, hi, np.zeros((1, 4)), np.full(4, 2.0), np.full((1, 4), 2.0), 8)
+    assert solved.all()
+    np.testing.assert_allclose(x, [[1.0, 0.0, 0.0, 0.0]], atol=1e-12)
+
+
+def test_coincident_robots_are_solved_by_the_pass() -> None:
+    """Two robots at one place give their neighbours identical rows."""
+    rng = np.random.default_rng(32)
+    cfg = SafetyConfig(d_safe=0.3, max_speed=1.0)
+    pos, u_nom, radii = fleet(rng, 40, cfg, squeeze=1.1)
+    pos[5] = pos[4]
+    flt = SafetyFilter(cfg, DOMAIN, period_s=DT)
+    res = flt.filter(pos, u_nom, radii)
+    ref = SafetyFilter(cfg, DOMAIN, period_s=DT, active_set_rounds=0).filter(pos, u_nom, radii)
+    needed = sum(s != FilterStatus.INACTIVE for s in res.status)
+    assert flt.counters.exact == needed
+    assert flt.counters.solves == 0
+    np.testing.assert_allclose(res.u_safe, ref.u_safe, atol=1e-7)

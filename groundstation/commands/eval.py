@@ -68,7 +68,7 @@ def to_json(value: object, indent: str = "") -> str:
         if not value:
             return "[]"
         if type(value[0]) is dict and all(
-            type(v) is dict and v.keys() == value[0].keys() for v in value
+            type(v) is dict and list(v) == list(value[0]) for v in value
         ):
             return _records(value, indent)
         if any(isinstance(v, dict | list) for v in value):

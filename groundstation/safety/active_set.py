@@ -23,7 +23,8 @@ from __future__ import annotations
 import numpy as np
 
 KKT_TOL = 1e-9  # primal and dual-sign tolerance of a verified block
-_ZERO_STEP = 1e-13  # a step this small (relative to the point) counts as none: check multipliers
+_ZERO_STEP = 1e-13  # a row the step approaches slower than this (relative) does not block it
+_STILL = 1e-11  # a step this small (relative to the point and the cost) is none: check multipliers
 _NU_TOL = 1e-12  # a multiplier this far on the wrong side is round-off, not a reason to drop
 # Side of a working-set slot: unused, at the lower bound, at the upper bound, an equality row.
 UNUSED, LOWER, UPPER, EQUAL = 0, 1, 2, 3
@@ -88,7 +89,11 @@ def solve_blocks(
     A (M, R, V), lo and hi (M, R) (±inf for no bound); q (M, V); p_diag (V,) > 0; start (M, V) a
     feasible point of each block (a block whose start is not feasible to KKT_TOL is not solved).
     """
-    m, _, v = A.shape
+    m, rows, v = A.shape
+    if rows < v:  # fewer rows than variables: pad with unbounded ones (W holds up to V rows)
+        A = np.concatenate([A, np.zeros((m, v - rows, v))], axis=1)
+        lo = np.concatenate([lo, np.full((m, v - rows), -np.inf)], axis=1)
+        hi = np.concatenate([hi, np.full((m, v - rows), np.inf)], axis=1)
     p_inv = 1.0 / p_diag
     x = start.astype(float, copy=True)
     r_all = np.arange(m)
@@ -119,22 +124,31 @@ def solve_blocks(
         ap = (Al @ step[..., None])[..., 0]
         ax = (Al @ xl[..., None])[..., 0]
         in_w = np.zeros(ap.shape, dtype=bool)
-        in_w[rl, pk] = sd != UNUSED
+        # Only the used slots: an unused one keeps a stale row number (the start's order, or a
+        # row dropped), and writing False there would take that row out of W if it is in W again.
+        used_r, used_c = np.nonzero(sd != UNUSED)
+        in_w[used_r, pk[used_r, used_c]] = True
         lo_l, hi_l = lo[live], hi[live]
-        tiny = _ZERO_STEP * (1.0 + np.max(np.abs(xl), axis=1, keepdims=True))
+        # Round-off in the step scales with the point and with the cost (−q/P, up to 1e4 for
+        # the slack's price), not with the point alone.
+        size = np.maximum(np.max(np.abs(xl), axis=1), np.max(np.abs(q[live] * p_inv), axis=1))
+        tiny = _ZERO_STEP * (1.0 + size)[:, None]
         with np.errstate(divide="ignore", invalid="ignore"):
             t_lo = np.where(~in_w & (ap < -tiny) & np.isfinite(lo_l), (lo_l - ax) / ap, np.inf)
             t_hi = np.where(~in_w & (ap > tiny) & np.isfinite(hi_l), (hi_l - ax) / ap, np.inf)
         t = np.maximum(np.minimum(t_lo, t_hi), 0.0)
         row = np.argmin(t, axis=1)
         alpha = t[rl[:, 0], row]
-        blocked = alpha < 1.0
-        x[live] = np.where(blocked[:, None], xl + np.minimum(alpha, 1.0)[:, None] * step, target)
         free = sd == UNUSED
-        # W holds V independent rows only at a vertex, where no step is left; round-off that
-        # says otherwise ends the block (unsolved) rather than overwrite a row of W.
+        # A step of round-off size is none: x is at the working set's optimum already (as at a
+        # vertex, where V rows of W fix it); the multipliers decide.
+        still = np.max(np.abs(step), axis=1) <= _STILL * (1.0 + size)
+        blocked = ~still & (alpha < 1.0)
+        # A row blocks but W has no room (its rows were not independent): leave it to OSQP.
         running[live[blocked & ~free.any(axis=1)]] = False
         blocked &= free.any(axis=1)
+        moved = np.where(blocked[:, None], xl + np.minimum(alpha, 1.0)[:, None] * step, target)
+        x[live] = np.where(still[:, None], xl, moved)
         hit, slot = live[blocked], np.argmax(free, axis=1)[blocked]
         pick[hit, slot] = row[blocked]
         at_lo = t_lo[rl[:, 0], row] <= t_hi[rl[:, 0], row]

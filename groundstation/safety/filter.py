@@ -355,8 +355,11 @@ class SafetyFilter:
             self._count(exact=int(trusted.sum()))
         rest = ~feasible & ~trusted
         if rest.any():
+            # OSQP solves every robot that needs the QP, as it would without the pass, so that
+            # the robots the pass leaves get exactly what OSQP alone gives them (solved apart,
+            # a few stubborn blocks fared worse); those the pass solved keep its optimum.
             qp = self._slot_qp(n, degree, fleet)
-            x_qp, trusted_qp = self._osqp(qp, rows, degree, cost, box_lo, box_hi, rest)
+            x_qp, trusted_qp = self._osqp(qp, rows, degree, cost, box_lo, box_hi, ~feasible)
             x[rest], trusted[rest] = x_qp[rest], trusted_qp[rest]
         u, slack = x[:, :3].copy(), np.maximum(x[:, 3], 0.0)
         hover = ~trusted & ~feasible
