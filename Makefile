@@ -13,8 +13,15 @@ $(BIN)/groundstation: pyproject.toml
 demo: $(BIN)/groundstation
 	$(BIN)/groundstation demo --out runs/demo
 
-test: $(BIN)/groundstation
+# The console's browser tests drive Chromium from the distribution's packages (never a download).
+
+test: $(BIN)/groundstation chromium
 	$(BIN)/python -m pytest -n 2 -q
+
+.PHONY: chromium
+chromium:
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
 
 lint: $(BIN)/groundstation
 	$(BIN)/ruff check .

@@ -12,6 +12,12 @@ setpoints out per second, and the service process's CPU share. "Sustains 10 Hz" 
 9.9 ticks/s with no overrun and every vehicle fresh. Target: N = 100 with p99 ≤ 20 ms.
 
 One MAVLink network holds system ids 1-250, so N ≤ 250 here (see the report for larger N).
+
+    python -m bench.live_loop --counts 100 --web-clients 3
+
+runs each N twice, without and with the operator console and 3 WebSocket clients reading it
+from another process (`bench.console_clients`). Target: the tick's latency p99 with clients
+within 10 % of the run without; the service CPU difference is what the stream costs.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import math
 import os
 import resource
@@ -31,6 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.config.scenario import load_scenario
+from groundstation.console.access import Access
+from groundstation.console.live import LiveSource
+from groundstation.console.server import ConsoleServer
 from groundstation.live.service import MissionService, ServiceOptions
 from groundstation.live.supervisor import SwarmPhase
 
@@ -76,7 +86,7 @@ def cpu_s() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
+async def measure(n: int, window_s: float, workdir: Path, clients: int = 0) -> dict[str, float]:
     path = workdir / f"bench-{n}.toml"
     path.write_text(scenario_text(n))
     scenario = load_scenario(path)
@@ -84,6 +94,10 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
     service = MissionService(
         scenario, scenario.mission, scenario.safety, ServiceOptions(out_dir=workdir / f"run-{n}")
     )
+    console = None
+    if clients:  # the operator console, read by `clients` WebSocket clients in another process
+        console = ConsoleServer(LiveSource(service), Access.generated())
+        await console.start()
     run = asyncio.create_task(service.run())
     await service.started.wait()
     port = service.links[0].local_address[1]
@@ -100,6 +114,13 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
             if loop.time() > deadline or run.done():
                 raise RuntimeError(f"N={n}: no coverage: {service.supervisor.status()[:300]}")
             await asyncio.sleep(0.1)
+        readers = None
+        if console is not None:
+            readers = subprocess.Popen(
+                [sys.executable, "-m", "bench.console_clients", console.url, str(clients),
+                 str(window_s)], stdout=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            await asyncio.sleep(1.0)  # connected and reading before the window opens
         stats = service.stats
         k0, over0, sent0 = len(stats.latency_ms), stats.overruns, stats.setpoints_sent
         late0 = stats.deadline_ticks
@@ -114,6 +135,10 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
         latency = np.array(stats.latency_ms[k0:])
         compute = np.array(stats.compute_ms[k0:])
         rx = sum(s.frames_in for s in service.network.link_stats.values()) - rx0
+        frames_per_s = math.nan
+        if readers is not None:
+            out, _ = await asyncio.get_running_loop().run_in_executor(None, readers.communicate)
+            frames_per_s = min(json.loads(out)["frames_per_s"])
         return {
             "N": n,
             "ticks_per_s": len(latency) / elapsed,
@@ -126,6 +151,8 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
             "service_cpu_pct": 100.0 * cpu / elapsed,
             "fresh_min": fresh_min,
             "deadline_ticks": stats.deadline_ticks - late0,
+            "clients": clients,
+            "client_frames_per_s": frames_per_s,
         }
     finally:
         emulator.terminate()
@@ -134,27 +161,36 @@ async def measure(n: int, window_s: float, workdir: Path) -> dict[str, float]:
         run.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await run
+        if console is not None:
+            await console.close()
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 50, 100, 250])
     parser.add_argument("--window", type=float, default=20.0, help="seconds of coverage measured")
+    parser.add_argument(
+        "--web-clients", type=int, default=0, metavar="K",
+        help="also run each N with the console and K WebSocket clients reading it",
+    )  # fmt: skip
     args = parser.parse_args()
     print(f"cpus: {os.cpu_count()}  python {sys.version.split()[0]}")
     header = ("N", "ticks/s", "overruns", "lat p50 ms", "lat p99 ms", "tick p99 ms",
-              "telemetry/s", "setpoints/s", "service CPU %", "fresh min", "10 Hz")  # fmt: skip
+              "telemetry/s", "setpoints/s", "service CPU %", "fresh min", "10 Hz", "clients",
+              "frames/s each")  # fmt: skip
     print(" | ".join(header))
     with tempfile.TemporaryDirectory() as tmp:
-        for n in args.counts:
-            r = asyncio.run(measure(n, args.window, Path(tmp)))
+        runs = [(n, k) for n in args.counts for k in sorted({0, args.web_clients})]
+        for n, k in runs:
+            r = asyncio.run(measure(n, args.window, Path(tmp), k))
             sustained = r["ticks_per_s"] >= 9.9 and r["overruns"] == 0 and r["fresh_min"] == n
             print(" | ".join([
                 f"{n}", f"{r['ticks_per_s']:.2f}", f"{r['overruns']}",
                 f"{r['latency_p50_ms']:.1f}", f"{r['latency_p99_ms']:.1f}",
                 f"{r['compute_p99_ms']:.1f}", f"{r['telemetry_in_per_s']:.0f}",
                 f"{r['setpoints_out_per_s']:.0f}", f"{r['service_cpu_pct']:.0f}",
-                f"{r['fresh_min']}", "yes" if sustained else "no",
+                f"{r['fresh_min']}", "yes" if sustained else "no", f"{k}",
+                f"{r['client_frames_per_s']:.1f}" if k else "–",
             ]), flush=True)  # fmt: skip
 
 

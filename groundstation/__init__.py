@@ -4,6 +4,8 @@ Layers (imports point down only; `make lint` checks them with import-linter's co
 pyproject.toml):
 
 - `commands` and `cli`: the `groundstation` command, one module per subcommand;
+- `console`: the operator console in a browser (HTTP and WebSocket server, the page, and its
+  sources: the live service, a recorded run, the agents' bus);
 - `live`: the central service (supervisor, control loop, service, live table, figures,
   separation from a run's telemetry log, and the optional bus bridge);
 - `agent`: one process per vehicle on the Zenoh bus;
@@ -20,7 +22,9 @@ pyproject.toml):
 Data flow of the live service, one way: telemetry frames -> `protocols.mavlink` (framing,
 routing) -> `vehicles.network` (router, fleet: validated state in the mission frame) ->
 `live.supervisor` (lifecycles, swarm phase) and `live.loop` (coverage -> safety filter -> NED m/s)
--> `vehicles.network` -> links. The agent runs the same chain for its own vehicle with
-`agent.controller` (eq. 13 from its neighbours' bus states) in place of the loop. The cores
-queue typed events (`vehicles.events`); the adapter (`vehicles.adapter`) drains them in one place.
+-> `vehicles.network` -> links. After each tick the adapter only flags `ticked`; the console
+builds its frames from the state on its own task. The agent runs the same chain for its own
+vehicle with `agent.controller` (eq. 13 from its neighbours' bus states) in place of the loop.
+The cores queue typed events (`vehicles.events`); the adapter (`vehicles.adapter`) drains them
+in one place.
 """

@@ -1,8 +1,11 @@
-"""Shared fixtures (generic): free local ports for peers that cannot bind port 0 themselves."""
+"""Shared fixtures: free local ports for peers that cannot bind port 0 themselves, and one
+recorded emulated flight."""
 
 from __future__ import annotations
 
+import asyncio
 import socket
+from pathlib import Path
 
 import pytest
 
@@ -23,3 +26,14 @@ def free_udp_port() -> int:
 def free_tcp_port() -> int:
     """A TCP port that was free a moment ago."""
     return _free_port(socket.SOCK_STREAM)
+
+
+@pytest.fixture(scope="session")
+def recorded_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The run folder of one emulated flight of scenarios/paper-live.toml (`flights.fly`); its
+    users belong to the xdist group "flights", so one worker flies it once."""
+    from flights import fly
+
+    tmp = tmp_path_factory.mktemp("flight")
+    asyncio.run(fly(tmp))
+    return tmp / "run"

@@ -351,6 +351,10 @@ def test_unreadable_scenario_files(tmp_path: Path, capsys: pytest.CaptureFixture
     status, _, err = run_cli(["eval", str(bad)], capsys)
     assert_error_starting(status, err, f"{bad}: not valid TOML (")
 
+    bad.write_text("\ufeff" + VALID, encoding="utf-8")  # a byte-order mark is not TOML
+    status, _, err = run_cli(["eval", str(bad)], capsys)
+    assert_error_starting(status, err, f"{bad}: not valid TOML (")
+
     bad.write_bytes(b"\xff\xfe[domain]\n")
     status, _, err = run_cli(["eval", str(bad)], capsys)
     assert_one_line_error(status, err, f"{bad}: not valid TOML (not UTF-8 text)")

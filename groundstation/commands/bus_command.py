@@ -29,27 +29,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import dataclasses
     import json
 
     from groundstation.config.keyspace import mission_name
     from groundstation.config.live import load_live
-    from protocols.bus.config import BusConfig, check_endpoint
+    from protocols.bus.config import for_tool
     from protocols.bus.query import answered, send_command
 
     scenario, mission, _ = load_live(args.scenario)
-    bus = mission.bus or BusConfig()
-    # A command line tool never listens: it is a peer (or client) that connects.
-    changes: dict = {"listen": ()}
-    if args.mode:
-        changes["mode"] = args.mode
-    if args.connect:
-        changes["connect"] = tuple(check_endpoint(v, "--connect") for v in args.connect)
-    if args.no_multicast:
-        changes["multicast"] = False
-    if bus.mode == "router" and not args.mode:
-        changes["mode"] = "peer"
-    bus = dataclasses.replace(bus, **changes)
+    bus = for_tool(
+        mission.bus, mode=args.mode, connect=args.connect or (), multicast=not args.no_multicast
+    )
     body = {"sysid": args.sysid} if args.sysid is not None else None
     expect = args.expect or (1 if args.sysid is not None else mission.count)
     name = mission_name(scenario, bus)

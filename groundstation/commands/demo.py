@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from groundstation.commands.run import add_forward_arguments, add_web_argument
 from groundstation.commands.simulate import _positive
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "paper-live.toml"
@@ -29,6 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
     parser.add_argument("--no-table", action="store_true", help="no live table")
+    add_web_argument(parser)
+    add_forward_arguments(parser)
     parser.add_argument("--scenario", type=Path, default=SCENARIO, help=argparse.SUPPRESS)
 
 
@@ -37,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
     import logging
 
     from groundstation.config.live import load_live
+    from groundstation.console.live import with_console
+    from groundstation.console.start import web_config
     from groundstation.live.figures import plot_run
     from groundstation.live.foreground import options, run_foreground
     from groundstation.live.service import MissionService
@@ -46,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from sim_vehicle.server import Swarm
 
     scenario, mission, safety = load_live(args.scenario)
+    web = web_config(args.web, mission.web)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     swarm_config = SwarmConfig(
         count=mission.count,
@@ -60,10 +66,12 @@ def run(args: argparse.Namespace) -> int:
         async with Swarm(swarm_config) as swarm:
             endpoints = [Endpoint("tcp", *swarm.endpoints(i).tcp) for i in range(mission.count)]
             service = MissionService(
-                scenario, mission, safety, options(args.out, args.speedup, None),
+                scenario, mission, safety,
+                options(args.out, args.speedup, None, tuple(args.forward), args.forward_commands),
                 endpoints=endpoints,
             )  # fmt: skip
-            supervisor = await run_foreground(service, table=not args.no_table)
+            flight = run_foreground(service, table=not args.no_table)
+            supervisor = await with_console(service, web, flight)
             return service, supervisor
 
     service, supervisor = asyncio.run(main())

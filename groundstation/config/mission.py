@@ -44,10 +44,12 @@ Times are in seconds of mission time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from groundstation.config.agent import AGENT_DEFAULTS, AgentConfig, parse_agent
+from groundstation.config.web import WebConfig, parse_web
 from protocols.bus.config import BusConfig, parse_bus
 from protocols.tables import ConfigError, Table, check_number
 
@@ -88,6 +90,7 @@ class MissionConfig:
     obstacle_timeout_s: float
     bus: BusConfig | None = None  # [mission.bus]
     agent: AgentConfig = AGENT_DEFAULTS  # [mission.agent]
+    web: WebConfig | None = None  # [mission.web]: the operator console
 
     @property
     def period_s(self) -> float:
@@ -107,8 +110,9 @@ def _connection(text: object, field: str) -> str:
     return text
 
 
-def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
-    """Read [mission]; ``start_positions`` (R, 3) are the scenario's robots (domain units)."""
+def parse_mission(table: Table, start_positions: np.ndarray, base_dir: Path) -> MissionConfig:
+    """Read [mission]; ``start_positions`` (R, 3) are the scenario's robots (domain units);
+    ``base_dir``: the folder relative file names are relative to."""
     origin = table.array("origin", (3,))
     check_number(origin[0], table.field("origin") + "[0]", ge=-90.0, le=90.0)
     check_number(origin[1], table.field("origin") + "[1]", ge=-180.0, le=180.0)
@@ -190,6 +194,7 @@ def parse_mission(table: Table, start_positions: np.ndarray) -> MissionConfig:
         obstacle_timeout_s=table.number("obstacle_timeout_s", 30.0, gt=0.0),
         bus=parse_bus(table.table("bus")) if table.has("bus") else None,
         agent=parse_agent(table.table("agent")),
+        web=parse_web(table.table("web"), base_dir) if table.has("web") else None,
     )
     table.finish()
     return config

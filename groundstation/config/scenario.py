@@ -57,6 +57,8 @@ def read_toml(text: str) -> dict:
     """TOML text as a dict: rtoml (a 1000-robot file in 1 ms, tomllib takes 12), and tomllib
     where rtoml refuses the text, so a syntax error reads as tomllib words it (line and column),
     and text only tomllib accepts still loads."""
+    if text.startswith("\ufeff"):  # a byte-order mark: rtoml skips it, TOML (and tomllib) do not
+        return tomllib.loads(text)
     try:
         return rtoml.loads(text)
     except rtoml.TomlParsingError:
@@ -83,7 +85,11 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     gain = controller.number("gain", 1.0, gt=0.0)
     controller.finish()
     positions = _robots(root.raw("robots"), domain)
-    mission = parse_mission(root.table("mission"), positions) if root.has("mission") else None
+    mission = (
+        parse_mission(root.table("mission"), positions, path.parent)
+        if root.has("mission")
+        else None
+    )
     lag_s = mission.velocity_lag_s if mission is not None else None
     safety = parse_safety(root.table("safety"), domain, velocity_lag_s=lag_s)
     try:

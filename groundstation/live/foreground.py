@@ -17,6 +17,7 @@ from pathlib import Path
 
 from groundstation.live.service import MissionService, ServiceOptions
 from groundstation.live.supervisor import Supervisor
+from protocols.mavlink.link import Endpoint
 
 
 async def run_foreground(
@@ -77,5 +78,12 @@ def _stdin_line(service: MissionService) -> None:
         print(service.operator(line), file=sys.stderr)
 
 
-def options(out: Path, speedup: float, control_port: int | None) -> ServiceOptions:
-    return ServiceOptions(out_dir=out, speedup=speedup, control_port=control_port)
+def options(
+    out: Path,
+    speedup: float,
+    control_port: int | None,
+    forward: tuple[Endpoint, ...] = (),
+    forward_commands: bool = False,
+) -> ServiceOptions:
+    return ServiceOptions(out_dir=out, speedup=speedup, control_port=control_port,
+                          forward=forward, forward_commands=forward_commands)  # fmt: skip

@@ -40,6 +40,10 @@ class ServiceOptions:
     control_port: int | None = None
     #: Called with the rich table several times a second (None: no display).
     display: Callable[[object], None] | None = None
+    #: udpout endpoints that mirror every vehicle's traffic (QGroundControl, MAVProxy).
+    forward: tuple[Endpoint, ...] = ()
+    #: Relay what the mirrors send (but never their setpoints to vehicles under control).
+    forward_commands: bool = False
 
 
 @dataclass
@@ -68,7 +72,8 @@ class MissionService(LiveAdapter):
             texts = mission.vehicles or (mission.discover,)
             endpoints = [Endpoint.parse(text) for text in texts]
         super().__init__(scenario, mission, endpoints, speedup=options.speedup,
-                         out_dir=options.out_dir, stats=ServiceStats())  # fmt: skip
+                         out_dir=options.out_dir, stats=ServiceStats(), forward=options.forward,
+                         forward_commands=options.forward_commands)  # fmt: skip
         self.options = options
         self.safety = safety
         self._health: dict[int, Health] = {}

@@ -25,7 +25,7 @@ import asyncio
 import contextlib
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Hashable, Iterable
+from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +46,14 @@ from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
 
 log = logging.getLogger(__name__)
 MAV = mavlink2
+#: What a mirror may not send to a vehicle under control: setpoints and manual control.
+SETPOINT_IDS = frozenset({
+    MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+    MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
+    MAV.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+    MAV.MAVLINK_MSG_ID_MANUAL_CONTROL,
+    MAV.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
+})  # fmt: skip
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
 VELOCITY_ONLY_MASK = 0x0DC7
 
@@ -86,7 +94,12 @@ class LiveAdapter(ABC):
         speedup: float,
         out_dir: Path | None,
         stats: TickStats,
+        forward: Sequence[Endpoint] = (),
+        forward_commands: bool = False,
     ) -> None:
+        """``forward``: endpoints (udpout) that get a copy of every vehicle's frames, for
+        QGroundControl or MAVProxy; what they send is dropped unless ``forward_commands``, and
+        even then setpoints to a vehicle under control are dropped."""
         self.scenario = scenario
         self.config = mission
         self.endpoints = endpoints
@@ -102,10 +115,16 @@ class LiveAdapter(ABC):
         self.links: list[Link] = []
         self.recorder: LiveRecorder | None = None
         self.started = asyncio.Event()
+        #: Set after every tick (events drained); observers such as the console clear it.
+        self.ticked = asyncio.Event()
         self._link_index: dict[str, int] = {}
         self._round = asyncio.Event()  # every controlled vehicle sent a position since the tick
         self._position = asyncio.Event()  # any position arrived
         self._awaiting: set[int] = set()
+        self.forward, self.forward_commands = tuple(forward), forward_commands
+        self.mirrors: list[Link] = []
+        #: Messages from the mirrors: relayed, dropped (read-only or no such vehicle), blocked.
+        self.mirror_counts = {"relayed": 0, "dropped": 0, "blocked": 0}
 
     # -- what a subclass provides ---------------------------------------------------------------
     @abstractmethod
@@ -156,7 +175,11 @@ class LiveAdapter(ABC):
             tasks: list[asyncio.Task] = []
             try:
                 tasks += await self._open()
-                on_raw = self._on_raw if self.recorder is not None else None
+                for endpoint in self.forward:
+                    mirror = open_link(endpoint, self._from_mirror, clock=self.clock.now)
+                    self.mirrors.append(mirror)
+                    await mirror.start()
+                on_raw = self._on_raw if self.recorder is not None or self.mirrors else None
                 for k, endpoint in enumerate(self.endpoints):
                     link = open_link(endpoint, self._on_messages, on_raw=on_raw,
                                      clock=self.clock.now)  # fmt: skip
@@ -170,7 +193,7 @@ class LiveAdapter(ABC):
             finally:
                 await cancel_all(tasks)
                 await self._close()  # first: no operator command reaches a closing link
-                for link in self.links:
+                for link in (*self.links, *self.mirrors):
                     await link.close()
                 self.drain_events(self.clock.now())
 
@@ -198,6 +221,7 @@ class LiveAdapter(ABC):
             self.stats.ticks += 1
             self.flush_commands(now)
             self.drain_events(now)
+            self.ticked.set()
 
     async def _heartbeats(self) -> None:
         beat = gcs_heartbeat()
@@ -219,9 +243,34 @@ class LiveAdapter(ABC):
                 self._handle(event, now)
 
     def _on_raw(self, outgoing: bool, data: bytes) -> None:
-        assert self.recorder is not None
-        self.recorder.now = self.clock.now()
-        self.recorder.frame(outgoing, data)
+        if self.recorder is not None:
+            self.recorder.now = self.clock.now()
+            self.recorder.frame(outgoing, data)
+        if not outgoing:
+            for mirror in self.mirrors:
+                mirror.forward(data)
+
+    def _from_mirror(
+        self, link: Link, _source: Hashable, messages: list[MAVLinkMessage], now: float
+    ) -> None:
+        """What QGroundControl or MAVProxy sends on a mirror: relayed to its target vehicle only
+        with forward_commands, and never a setpoint to a vehicle we control."""
+        counts = self.mirror_counts
+        for msg in messages:
+            target = getattr(msg, "target_system", None)
+            if not self.forward_commands or target not in self.fleet.vehicles:
+                if counts["dropped"] == 0:
+                    why = "read-only" if not self.forward_commands else "no such vehicle"
+                    self.event(now, f"mirror {link.name}: its messages are dropped ({why})")
+                counts["dropped"] += 1
+            elif msg.get_msgId() in SETPOINT_IDS and target in set(self._controlled()):
+                if counts["blocked"] == 0:
+                    self.event(now, f"mirror {link.name}: setpoints to vehicles under control "
+                               "are dropped (ours keep control)")  # fmt: skip
+                counts["blocked"] += 1
+            else:
+                counts["relayed"] += 1
+                self.send(target, msg)
 
     # -- send -----------------------------------------------------------------------------------
     def send(self, sysid: int, msg: MAVLinkMessage) -> bool:

@@ -23,7 +23,9 @@ This module does not import Zenoh, so reading a scenario stays cheap.
 
 from __future__ import annotations
 
+import dataclasses
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from protocols.tables import ConfigError, Table
@@ -55,6 +57,28 @@ class BusConfig:
             raise ConfigError(
                 "mission.bus.connect", "client mode needs the router endpoint(s) to connect to"
             )
+
+
+def for_tool(
+    bus: BusConfig | None,
+    *,
+    mode: str | None = None,
+    connect: Sequence[str] = (),
+    multicast: bool = True,
+) -> BusConfig:
+    """The bus of a command-line tool (`bus-command`, `view --bus`): it never listens, it is a
+    peer (or client) that connects; ``mode``, ``connect`` and ``multicast`` override the file."""
+    bus = bus or BusConfig()
+    changes: dict = {"listen": ()}
+    if mode:
+        changes["mode"] = mode
+    elif bus.mode == "router":
+        changes["mode"] = "peer"
+    if connect:
+        changes["connect"] = tuple(check_endpoint(v, "--connect") for v in connect)
+    if not multicast:
+        changes["multicast"] = False
+    return dataclasses.replace(bus, **changes)
 
 
 def check_endpoint(text: str, field: str) -> str:

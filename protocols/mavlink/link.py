@@ -135,6 +135,10 @@ class Link(ABC):
             self.send_failures += 1
         return ok
 
+    def forward(self, data: bytes) -> int:
+        """Write a frame as it was received (another system's, not re-packed) to every peer."""
+        return sum(self._write(peer, data) for peer in self._peers())
+
     def broadcast(self, msg: MAVLinkMessage) -> int:
         """Send ``msg`` (e.g. the GCS heartbeat) to every peer; returns how many it reached."""
         return sum(self.send(peer, msg) for peer in self._peers())
