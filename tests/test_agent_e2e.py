@@ -558,3 +558,26 @@ async def test_central_service_on_the_same_key_space(tmp_path: Path) -> None:
     assert max(m["active"] for m in metrics) == 5
     assert any(m["H"] is not None and m["H"] > 0.4 for m in metrics)
     assert min(distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0
+
+
+async def test_sigterm_lands_the_agents_vehicle_and_the_rest_go_on(tmp_path: Path) -> None:
+    """SIGTERM to one agent mid-coverage, as systemd or docker stops a service: it lands its own
+    vehicle (logged), then exits 0; the others finish the mission."""
+    async with team(tmp_path, seed=7) as t:
+        await start_mission(t)
+        dash = t.dash
+        await t.until(lambda: list(dash.phases().values()).count(Phase.COVERING) == COUNT,
+                      "everyone covering")  # fmt: skip
+        began = _mission_time(t)
+        await t.until(lambda: _mission_time(t) > began + 4.0, "4 s of coverage")
+        t.procs[0].send_signal(signal.SIGTERM)
+        assert await asyncio.wait_for(t.procs[0].wait(), WALL_TIMEOUT_S) == 0, t.tail(0)
+        truth = t.swarm.truth(0)
+        assert not truth.flying  # its vehicle came down under the agent, not by a failsafe
+        assert not truth.armed
+        text = t.logs[0][-1].read_text()
+        assert "SIGTERM: landing (SIGTERM again stops at once)" in text
+        assert "SIGTERM: landing" in (t.workdir / "agent0-0" / "events.log").read_text()
+        codes = await t.wait_exit(range(1, COUNT))
+        assert codes == dict.fromkeys(range(1, COUNT), 0), t.tails()
+        assert min(t.distances) >= load_scenario(SCENARIO).safety.d_safe * 10.0

@@ -66,11 +66,11 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import dataclasses
     import logging
-    import signal
     import sys
 
     from groundstation.agent.runtime import Agent, AgentOptions
     from groundstation.config.live import load_live
+    from groundstation.vehicles.signals import stop_signals
     from protocols.bus.config import BusConfig, check_endpoint
     from protocols.link_faults import LinkFaults
     from protocols.mavlink.link import Endpoint
@@ -118,24 +118,24 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         task = asyncio.create_task(agent.run())
-        loop = asyncio.get_running_loop()
-        interrupts = 0
 
-        def interrupt() -> None:
-            nonlocal interrupts
-            interrupts += 1
-            if interrupts == 1 and agent.started.is_set():
-                print("interrupt: landing (again to stop now)", file=sys.stderr)
+        def land(name: str) -> None:
+            if agent.started.is_set():
+                agent.event(agent.clock.now(), f"{name}: landing")
                 agent.land_now()
             else:
                 task.cancel()
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, interrupt)
-        try:
-            return await task
-        except asyncio.CancelledError:
-            return 1
+        def stop(name: str) -> None:
+            if agent.started.is_set():
+                agent.event(agent.clock.now(), f"{name} again: stopping now")
+            task.cancel()
+
+        with stop_signals(land, stop):
+            try:
+                return await task
+            except asyncio.CancelledError:
+                return 1
 
     status = asyncio.run(main())
     for t, text in agent.events[-3:]:

@@ -1,22 +1,22 @@
 """Running the service in the foreground: what `run` and `demo` share.
 
 Operator input: each line typed on a terminal (or sent to the control socket) is one command:
-``start``, ``pause``, ``resume``, ``land``, ``rtl``, ``land N``, ``status``. Ctrl-C once lands
-everyone and waits for them; a second Ctrl-C stops the service at once (vehicles then follow
-their own failsafes).
+``start``, ``pause``, ``resume``, ``land``, ``rtl``, ``land N``, ``status``. A first Ctrl-C or
+SIGTERM lands everyone and waits for them, logged; a second stops the service at once (vehicles
+then follow their own failsafes), also logged (`vehicles.signals`).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from groundstation.live.service import MissionService, ServiceOptions
 from groundstation.live.supervisor import Supervisor
+from groundstation.vehicles.signals import stop_signals
 from protocols.mavlink.link import Endpoint
 
 
@@ -41,24 +41,26 @@ async def run_foreground(
     await service.started.wait()
     if on_started is not None:
         on_started()
-    interrupts = 0
 
-    def interrupt() -> None:
-        nonlocal interrupts
-        interrupts += 1
-        if interrupts == 1:
-            print("interrupt: landing everyone (Ctrl-C again to stop now)", file=sys.stderr)
-            service.operator("land")
-        else:
-            task.cancel()
+    def land(name: str) -> None:
+        service.event(service.clock.now(), f"{name}: landing everyone")
+        service.operator("land")
 
-    with contextlib.suppress(NotImplementedError):
-        loop.add_signal_handler(signal.SIGINT, interrupt)
+    def stop(name: str) -> None:
+        service.event(service.clock.now(), f"{name} again: stopping now")
+        task.cancel()
+
     reading = sys.stdin is not None and sys.stdin.isatty()
     if reading:
         loop.add_reader(sys.stdin, lambda: _stdin_line(service))
     try:
-        return await task
+        with stop_signals(land, stop):
+            try:
+                return await task
+            except asyncio.CancelledError:
+                if not task.cancelled():
+                    raise
+                return service.supervisor
     finally:
         if bridge is not None:
             bridge.cancel()
@@ -66,8 +68,6 @@ async def run_foreground(
                 await bridge
         if reading:
             loop.remove_reader(sys.stdin)
-        with contextlib.suppress(NotImplementedError):
-            loop.remove_signal_handler(signal.SIGINT)
         if live is not None:
             live.stop()
 
