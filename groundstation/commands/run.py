@@ -3,8 +3,8 @@
 Writes the run folder (telemetry.tlog, states.csv, setpoints.csv, metrics.csv, events.log,
 scenario.toml) and shows a live table on a terminal. Operator commands, one per line on stdin or
 on the control socket (--control-port): start, pause, resume, land, rtl, land N, status.
-Ctrl-C or SIGTERM lands everyone; a second one stops at once. Exit status 0 if the mission ended (done),
-1 if it was aborted.
+Ctrl-C or SIGTERM lands everyone; a second one stops at once. Exit status 0 if the mission ended
+(done), 1 if it was aborted or stopped.
 """
 
 from __future__ import annotations
