@@ -1,6 +1,6 @@
 """Run every benchmark in turn (`make bench`), each in its own process with its defaults.
 
-python -m bench                      # all of them, about ten minutes
+python -m bench                      # all of them, about fifteen minutes
 python -m bench coverage_bench ...   # only the named ones
 """
 
@@ -20,6 +20,7 @@ BENCHMARKS = (
     "bus_bench",
     "agent_ingest",
     "eval_cli",
+    "fuzz",
 )
 
 

@@ -119,9 +119,11 @@ def test_invalid_positions_are_dropped_and_counted() -> None:
     assert v.rejected == 4
     assert v.global_at == 1.0
     assert v.global_boot_ms == 60_000
-    rebooted = position(5, FRAME.lat_deg, FRAME.lon_deg, 0.0)  # boot clock restarted: accepted
-    fleet.ingest(rebooted, 30.0)
-    assert v.global_at == 30.0
+    # The boot clock restarted: accepted once a second sample agrees with the first.
+    fleet.ingest(position(5, FRAME.lat_deg, FRAME.lon_deg, 0.0), 30.0)
+    assert v.global_at == 1.0
+    fleet.ingest(position(105, FRAME.lat_deg, FRAME.lon_deg, 0.0), 30.1)
+    assert v.global_at == 30.1
     assert fleet.ingest(local(1000, 1.0, 2.0, -3.0), 31.0).position_at == 31.0
     for bad in (
         local(1100, math.nan, 2.0, -3.0),
@@ -130,7 +132,7 @@ def test_invalid_positions_are_dropped_and_counted() -> None:
         local(900, 1.0, 2.0, -3.0),  # older
     ):
         fleet.ingest(bad, 32.0)
-    assert v.rejected == 8
+    assert v.rejected == 9  # the four, the first sample after the reboot, and these four
     assert v.local_ned == (1.0, 2.0, -3.0)
     assert v.position_at == 31.0
 

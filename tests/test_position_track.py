@@ -88,11 +88,13 @@ def test_a_toggling_level_keeps_being_filtered_and_ends_in_one_report_each_way()
     assert list(track.events)[-1].text.startswith("GLOBAL_POSITION_INT consistent again")
 
 
-def test_a_reboot_or_a_long_silence_restarts_the_track() -> None:
+def test_a_reboot_or_a_long_silence_restarts_the_track_on_two_samples_that_agree() -> None:
     track = PositionTrack("x")
     track.check(100.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    assert track.check(1.0, (50.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # time went back: a reboot
-    assert track.check(1.0 + MAX_GAP_S + 0.1, (0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
+    assert not track.check(1.0, (50.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # time went back: a reboot
+    assert track.check(1.1, (50.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # ... confirmed
+    assert not track.check(1.1 + MAX_GAP_S + 0.1, (0.0, 90.0, 0.0), (0.0, 0.0, 0.0))  # silence
+    assert track.check(1.3 + MAX_GAP_S, (0.0, 90.0, 0.0), (0.0, 0.0, 0.0))
     assert track.glitches == 0
 
 
@@ -124,3 +126,16 @@ def test_a_step_under_the_floor_is_a_jump_not_a_drift() -> None:
         track.check(0.1 * k, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0))
     assert track.check(2.0, (0.45, 0.0, -5.0), (0.0, 0.0, 0.0))
     assert math.hypot(*track.drift) <= DRIFT_MAX_M_S * 0.1 / DRIFT_TAU_S + 1e-9
+
+
+def test_a_lie_after_a_long_silence_does_not_outvote_the_samples_after_it() -> None:
+    """`python -m bench.fuzz` (seed 1) once moved a vehicle's position by 10 km: its telemetry
+    was silent for more than MAX_GAP_S, the next sample lied and was taken as is, and the true
+    ones after it were then glitches against the lie for another MAX_GAP_S."""
+    track = PositionTrack("x")
+    assert track.check(0.0, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    lie = track.check(MAX_GAP_S + 1.0, (10_000.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    first = track.check(MAX_GAP_S + 1.1, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    second = track.check(MAX_GAP_S + 1.2, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    assert (lie, first, second) == (False, False, True)
+    assert track.glitches == 0  # an unconfirmed sample is not a glitch of the old track

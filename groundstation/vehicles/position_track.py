@@ -26,6 +26,8 @@ within the bound. A glitch that lasts leaves the vehicle without accepted positi
 control loop's staleness rules hold it at zero velocity (after stale_after_s), then take it out of
 the computation (lost_after_s); once the widened bound takes the new level in (an estimator reset
 that stays, ≈ √(4·(jump − floor)/a) later) or after MAX_GAP_S, it is accepted and reported.
+After a reboot or a silence longer than MAX_GAP_S a sample is accepted only once the next one
+agrees with it, so a single lying sample never becomes the level the true ones are judged by.
 """
 
 from __future__ import annotations
@@ -78,6 +80,7 @@ class PositionTrack:
         self._episode_start: float | None = None
         self._episode_count = 0
         self._last_glitch_t = -math.inf
+        self._candidate: tuple[float, Vec3, Vec3] | None = None  # after a restart, unconfirmed
         #: Apparent velocity the velocity reports do not explain (exponential average, m/s).
         self.drift: Vec3 = (0.0, 0.0, 0.0)
         #: How far that apparent velocity strays from `drift` (exponential average, m/s).
@@ -89,21 +92,44 @@ class PositionTrack:
         return self._episode_start is not None
 
     def check(self, t_s: float, pos: Vec3, vel: Vec3) -> bool:
-        """Feed one sample; True if it is accepted (the caller stores it), False: a glitch."""
+        """Feed one sample; True if it is accepted (the caller stores it), False: a glitch, or
+        a first sample after a reboot or a long silence that no second one has confirmed."""
         gap = t_s - self._t
-        if self._pos is None or not 0.0 <= gap <= MAX_GAP_S:
-            # The first sample, a reboot (time went back) or a long silence: nothing to check.
-            self.drift, self.drift_spread = (0.0, 0.0, 0.0), 0.0
+        if self._pos is None:  # the first sample: nothing to check against
             self._accept(t_s, pos, vel, gap)
             return True
+        if not 0.0 <= gap <= MAX_GAP_S:
+            return self._restart(t_s, pos, vel, gap)
         dev = _deviation(self._pos, self._vel, pos, vel, gap)
-        step = math.sqrt(dev[0] * dev[0] + dev[1] * dev[1] + dev[2] * dev[2])
-        allowed = self.floor_m + 0.25 * ACCEL_BOUND_M_S2 * gap * gap
-        if step <= allowed:
-            if 0.0 < gap <= DRIFT_MAX_GAP_S:
-                self._average_drift(dev, gap)
-            self._accept(t_s, pos, vel, gap)
-            return True
+        step, allowed = _norm(dev), self._allowed(gap)
+        if step > allowed:
+            return self._glitch(t_s, step, allowed)
+        if 0.0 < gap <= DRIFT_MAX_GAP_S:
+            self._average_drift(dev, gap)
+        self._accept(t_s, pos, vel, gap)
+        return True
+
+    def _allowed(self, gap: float) -> float:
+        return self.floor_m + 0.25 * ACCEL_BOUND_M_S2 * gap * gap
+
+    def _restart(self, t_s: float, pos: Vec3, vel: Vec3, gap: float) -> bool:
+        """A reboot (time went back) or a long silence: the old track says nothing, and one
+        sample alone is not believed: it may lie, and would then reject the true ones for
+        MAX_GAP_S (a fuzzed sample 10 km off did). It is accepted once the next one agrees."""
+        candidate, self._candidate = self._candidate, (t_s, pos, vel)
+        if candidate is None:
+            return False
+        t0, p0, v0 = candidate
+        dt = t_s - t0
+        if not 0.0 <= dt <= MAX_GAP_S or _norm(_deviation(p0, v0, pos, vel, dt)) > self._allowed(
+            dt
+        ):
+            return False
+        self.drift, self.drift_spread = (0.0, 0.0, 0.0), 0.0
+        self._accept(t_s, pos, vel, gap)
+        return True
+
+    def _glitch(self, t_s: float, step: float, allowed: float) -> bool:
         self.glitches += 1
         self._episode_count += 1
         self._last_glitch_t = t_s
@@ -127,6 +153,7 @@ class PositionTrack:
 
     def _accept(self, t_s: float, pos: Vec3, vel: Vec3, gap: float) -> None:
         self._pos, self._vel, self._t = pos, vel, t_s
+        self._candidate = None
         start = self._episode_start
         if start is None:
             return
@@ -139,6 +166,10 @@ class PositionTrack:
         span = self._last_glitch_t - start
         self.events.notice(f"{self.name} {why}: {self._episode_count} glitch(es) in {span:.1f} s")
         self._episode_start, self._episode_count = None, 0
+
+
+def _norm(v: Vec3) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
 def _deviation(p0: Vec3, v0: Vec3, p1: Vec3, v1: Vec3, dt: float) -> Vec3:
