@@ -344,3 +344,18 @@ async def test_beyond_loopback_the_url_carries_a_token(capsys: pytest.CaptureFix
     with pytest.raises(ConfigError, match=r"cannot listen on 127\.0\.0\.1"):
         await start_console(CountingSource(), WebConfig("127.0.0.1", busy.getsockname()[1]))
     busy.close()
+
+
+def test_the_outbox_drops_the_oldest_and_the_rate_limit_refills() -> None:
+    """The per-client policies without sockets (time passed in)."""
+    from groundstation.console.stream import Outbox, RateLimit
+
+    box = Outbox(size=8)
+    for k in range(10):
+        box.put(str(k))
+    assert (box.take(), box.dropped) == ([str(k) for k in range(2, 10)], 2)
+    assert box.take() == []
+    limit = RateLimit(rate_per_s=5.0, burst=20)
+    assert all(limit.allow(0.0) for _ in range(20))
+    assert not limit.allow(0.0)
+    assert [limit.allow(1.0) for _ in range(6)] == [True] * 5 + [False]  # 5 back after 1 s

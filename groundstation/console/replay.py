@@ -111,9 +111,6 @@ class ReplaySource:
         return {"type": "history", "series": self._series, "events": self.events,
                 "span": list(self.span)}  # fmt: skip
 
-    async def changed(self) -> None:  # a replay has a playhead per client instead
-        raise NotImplementedError
-
     def command(self, text: str) -> str:
         return f"error: a replay takes no commands ({text!r})"
 

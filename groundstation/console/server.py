@@ -21,7 +21,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Protocol
+from typing import Protocol, cast
 
 from aiohttp import WSMsgType, web
 
@@ -55,6 +55,11 @@ class Source(Protocol):
     def history(self) -> dict: ...
     def frame(self, t: float | None = None) -> dict: ...
     def command(self, text: str) -> str: ...
+
+
+class Feed(Source, Protocol):
+    """A source whose frames happen (live, bus): `changed` returns when there is a new one."""
+
     async def changed(self) -> None: ...
 
 
@@ -178,6 +183,7 @@ class ConsoleServer:
         finally:
             sender.cancel()
             self.clients.discard(client)
+            log.info("console: a client left (%d frames dropped for it)", client.outbox.dropped)
         return ws
 
     async def _handle(self, client: _Client, msg: dict) -> None:
@@ -219,9 +225,10 @@ class ConsoleServer:
 
     async def _broadcast(self) -> None:
         """Live and bus: one frame per change, at most every frame_interval_s, to every outbox."""
+        feed = cast(Feed, self.source)
         last = -math.inf
         while True:
-            await self.source.changed()
+            await feed.changed()
             wait = last + self.frame_interval_s - time.monotonic()
             if wait > 0:
                 await asyncio.sleep(wait)

@@ -37,9 +37,6 @@ class Outbox:
         self._items.clear()
         return items
 
-    def __len__(self) -> int:
-        return len(self._items)
-
 
 class RateLimit:
     """Token bucket: `allow(now)` is False once a client sends faster than it refills."""

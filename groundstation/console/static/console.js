@@ -178,26 +178,36 @@ function drawCharts(upTo = null) {
 }
 
 // -- table, events, header ------------------------------------------------------------------------
+const rows = new Map();  // vehicle id -> its table row, kept so that its land button stays clickable
 function drawTable(frame) {
   const body = $("vehicles").tBodies[0];
-  body.replaceChildren();
+  const seen = new Set();
   for (const v of frame.vehicles) {
-    const tr = body.insertRow();
+    seen.add(v.id);
+    let tr = rows.get(v.id);
+    if (!tr) {
+      tr = body.insertRow();
+      tr.dataset.id = v.id;
+      for (let k = 0; k < 11; k++) tr.insertCell();
+      const cell = tr.insertCell();
+      if (state.scene.kind === "live") {
+        const b = document.createElement("button");
+        b.textContent = "land";
+        b.dataset.command = `land ${v.id}`; b.dataset.confirm = `Land vehicle ${v.id}?`;
+        b.addEventListener("click", onCommand);
+        cell.appendChild(b);
+      }
+      rows.set(v.id, tr);
+    }
     tr.className = v.health;
-    tr.dataset.id = v.id;
     const cells = [v.id, v.robot ?? "–", v.state, v.mode, v.armed ? "yes" : "no", fmt(v.alt_m, 1),
       v.battery === null ? "–" : `${v.battery}%`, fmt(v.rx_hz, 0), fmt(v.loss_pct, 1),
       fmt(v.age_s, 1), v.health];
-    for (const c of cells) tr.insertCell().textContent = c;
-    const cell = tr.insertCell();
-    if (state.scene.kind === "live") {
-      const b = document.createElement("button");
-      b.textContent = "land"; b.disabled = !state.operator;
-      b.dataset.command = `land ${v.id}`; b.dataset.confirm = `Land vehicle ${v.id}?`;
-      b.addEventListener("click", onCommand);
-      cell.appendChild(b);
-    }
+    cells.forEach((c, k) => { if (tr.cells[k].textContent !== String(c)) tr.cells[k].textContent = c; });
+    const b = tr.cells[11].firstChild;
+    if (b) b.disabled = !state.operator;
   }
+  for (const [id, tr] of rows) if (!seen.has(id)) { tr.remove(); rows.delete(id); }
 }
 
 function drawEvents(upTo = null) {
