@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -19,7 +21,8 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 def stop_signals(land: Callable[[str], None], stop: Callable[[str], None]) -> Iterator[None]:
     """While inside: the first stop signal calls ``land(name)``, every later one ``stop(name)``.
 
-    Where the loop cannot take signal handlers (not the main thread), nothing is installed.
+    asyncio takes signal handlers on POSIX in the main thread only; elsewhere (a test running
+    the service in a thread) nothing is installed.
     """
     loop = asyncio.get_running_loop()
     count = 0
@@ -35,11 +38,10 @@ def stop_signals(land: Callable[[str], None], stop: Callable[[str], None]) -> It
                   file=sys.stderr, flush=True)  # fmt: skip
             stop(name)
 
-    installed = []
-    for sig in STOP_SIGNALS:
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(sig, received, sig.name)
-            installed.append(sig)
+    can = os.name == "posix" and threading.current_thread() is threading.main_thread()
+    installed = STOP_SIGNALS if can else ()
+    for sig in installed:
+        loop.add_signal_handler(sig, received, sig.name)
     try:
         yield
     finally:
