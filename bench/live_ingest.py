@@ -1,6 +1,6 @@
 """Benchmark: MAVLink ingest (parse, route, update fleet state) against a plain mavutil loop.
 
-    python -m bench.live_ingest [--vehicles 100] [--seconds 60] [--rate 30000]
+    python -m bench.live_ingest [--vehicles 100] [--seconds 60] [--rate 30000] [--signed]
 
 Traffic: what N vehicles send the service once it has asked (LOCAL_POSITION_NED 10 Hz;
 GLOBAL_POSITION_INT, SYS_STATUS, EKF_STATUS_REPORT and EXTENDED_SYS_STATE 2 Hz; BATTERY_STATUS,
@@ -15,13 +15,16 @@ its own address. Two measurements, each on one core:
    capacities, so nothing is dropped) to ours on asyncio, then to
    ``mavutil.mavlink_connection("udpin:...")`` with ``recv_match(blocking=True)``; capacity =
    messages handled / receiver CPU seconds (idle waiting costs no CPU in either).
-Target: ours ≥ 50 000 msg/s; the ratio to mavutil is reported for both.
+Target: ours ≥ 50 000 msg/s; the ratio to mavutil is reported for both. ``--signed``: every
+frame is signed (MAVLink 2 signing) and both receivers check the signatures (ours with
+signatures required, mavutil with the key set).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import pickle
 import socket
 import subprocess
@@ -38,14 +41,19 @@ from groundstation.vehicles.frames import MissionFrame
 from groundstation.vehicles.network import Network
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.link import UDP_RECEIVE_BUFFER, Endpoint, UdpServerLink
+from protocols.mavlink.signing import LinkSigner, timestamp_at
 
 MAV = mavlink2
 ORIGIN = (-35.363262, 149.165237, 584.0)
+KEY = bytes(range(32))
 
 
-def traffic(vehicles: int, seconds: float) -> list[tuple[int, bytes]]:
+def traffic(vehicles: int, seconds: float, key: bytes | None) -> list[tuple[int, bytes]]:
     """(vehicle index, datagram) in send order: 10 ms slots, every vehicle's due messages."""
     packers = [MAV.MAVLink(None, i + 1, 1) for i in range(vehicles)]
+    for mav in packers if key is not None else ():
+        mav.signing.secret_key, mav.signing.sign_outgoing = key, True
+        mav.signing.timestamp = timestamp_at(time.time())
     out: list[tuple[int, bytes]] = []
     for slot in range(int(seconds * 100)):
         t_ms = slot * 10
@@ -102,6 +110,13 @@ def new_network() -> Network:
     return Network(Fleet(MissionFrame(*ORIGIN, 10.0)), CommandSender(own_sysid=255))
 
 
+def signing(key: bytes | None):
+    """Our link's signing channel: signatures required (None: unsigned links)."""
+    if key is None:
+        return None
+    return LinkSigner(key, require=True, timestamp=timestamp_at(time.time()) - 10**6).channel()
+
+
 def receiver(network: Network):
     """What the live adapter gives a link: the network's input, then its events drained."""
 
@@ -112,9 +127,11 @@ def receiver(network: Network):
     return on_messages
 
 
-async def ours_in_memory(frames: list[tuple[int, bytes]], vehicles: int) -> tuple[int, float]:
+async def ours_in_memory(
+    frames: list[tuple[int, bytes]], vehicles: int, key: bytes | None
+) -> tuple[int, float]:
     network = new_network()
-    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network))
+    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network), signing=signing(key))
     await link.start()
     assert link.udp is not None
     receive = link.udp.datagram_received
@@ -127,10 +144,14 @@ async def ours_in_memory(frames: list[tuple[int, bytes]], vehicles: int) -> tupl
     return sum(s.frames_in for s in network.link_stats.values()), cpu
 
 
-def mavutil_in_memory(frames: list[tuple[int, bytes]], workdir: Path) -> tuple[int, float]:
+def mavutil_in_memory(
+    frames: list[tuple[int, bytes]], workdir: Path, key: bytes | None
+) -> tuple[int, float]:
     path = workdir / "traffic.mavlink"  # raw frames, no timestamps
     path.write_bytes(b"".join(data for _, data in frames))
     conn = mavutil.mavlink_connection(str(path), notimestamps=True, dialect="ardupilotmega")
+    if key is not None:
+        conn.mav.signing.secret_key = key
     handled, cpu0 = 0, time.process_time()
     while conn.recv_match() is not None:
         handled += 1
@@ -139,9 +160,11 @@ def mavutil_in_memory(frames: list[tuple[int, bytes]], workdir: Path) -> tuple[i
     return handled, cpu
 
 
-async def ours(frames_file: Path, total: int, vehicles: int, rate: float) -> tuple[int, float]:
+async def ours(
+    frames_file: Path, total: int, vehicles: int, rate: float, key: bytes | None
+) -> tuple[int, float]:
     network = new_network()
-    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network))
+    link = UdpServerLink(Endpoint("udpin", "127.0.0.1", 0), receiver(network), signing=signing(key))
     await link.start()
     assert link.udp is not None
     sender = start_sender(frames_file, link.local_address[1], vehicles, rate)
@@ -160,13 +183,17 @@ async def ours(frames_file: Path, total: int, vehicles: int, rate: float) -> tup
     return handled, cpu - cpu0
 
 
-def plain_mavutil(frames_file: Path, total: int, vehicles: int, rate: float) -> tuple[int, float]:
+def plain_mavutil(
+    frames_file: Path, total: int, vehicles: int, rate: float, key: bytes | None
+) -> tuple[int, float]:
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
     probe.close()
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
     conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER)
+    if key is not None:
+        conn.mav.signing.secret_key = key
     sender = start_sender(frames_file, port, vehicles, rate)
     handled, cpu0 = 0, time.process_time()
     cpu = cpu0
@@ -188,18 +215,25 @@ def main() -> None:
     parser.add_argument("--vehicles", type=int, default=100)
     parser.add_argument("--seconds", type=float, default=60.0, help="of traffic (simulated)")
     parser.add_argument("--rate", type=float, default=30000.0, help="datagrams/s over UDP")
+    parser.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every frame")
     args = parser.parse_args()
-    frames = traffic(args.vehicles, args.seconds)
-    print(f"traffic: {len(frames)} datagrams from {args.vehicles} vehicles")
+    key = KEY if args.signed else None
+    if key is not None:
+        # mavutil starts on MAVLink 1 and swaps in a new MAVLink 2 parser, without the key, on
+        # the first MAVLink 2 frame; MAVProxy sets this for the same reason.
+        os.environ["MAVLINK20"] = "1"
+    frames = traffic(args.vehicles, args.seconds, key)
+    print(f"traffic: {len(frames)} datagrams from {args.vehicles} vehicles"
+          f"{', signed' if key else ''}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "frames.pickle"
         path.write_bytes(pickle.dumps(frames))
         rows = [
-            ("in memory", asyncio.run(ours_in_memory(frames, args.vehicles)),
-             mavutil_in_memory(frames, Path(tmp))),
+            ("in memory", asyncio.run(ours_in_memory(frames, args.vehicles, key)),
+             mavutil_in_memory(frames, Path(tmp), key)),
             (f"UDP at {args.rate:.0f}/s",
-             asyncio.run(ours(path, len(frames), args.vehicles, args.rate)),
-             plain_mavutil(path, len(frames), args.vehicles, args.rate)),
+             asyncio.run(ours(path, len(frames), args.vehicles, args.rate, key)),
+             plain_mavutil(path, len(frames), args.vehicles, args.rate, key)),
         ]  # fmt: skip
     print("path | ours handled | ours msg/s | mavutil handled | mavutil msg/s | ours/mavutil")
     for name, (n_ours, cpu_ours), (n_plain, cpu_plain) in rows:

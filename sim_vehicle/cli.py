@@ -17,13 +17,16 @@ import logging
 import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from protocols.link_faults import LinkFaults
+from protocols.mavlink.signing import SigningKeyError, read_key
 from protocols.tables import ConfigError
 from sim_vehicle.config import GCS_FAILSAFE_ACTIONS, LAYOUTS, SwarmConfig
 from sim_vehicle.faults import FaultEvent, FaultKind
 from sim_vehicle.flavours import FLAVOURS
 from sim_vehicle.server import Swarm
+from sim_vehicle.signing import TRUSTED_LINKS
 
 log = logging.getLogger("sim_vehicle")
 
@@ -117,6 +120,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="autopilot parameter for every vehicle (repeatable)",
     )
     p.add_argument("--gcs-failsafe", choices=GCS_FAILSAFE_ACTIONS, help="action on GCS loss")
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="every vehicle starts with this MAVLink 2 signing key (32 raw bytes or 64 hex "
+        "digits, mode 0600), as if SETUP_SIGNING had installed it (ArduPilot flavour)",
+    )
+    p.add_argument(
+        "--trusted-link",
+        choices=TRUSTED_LINKS,
+        default=d.trusted_link,
+        help="the link that accepts unsigned frames while signing is on (ArduPilot trusts "
+        "channel 0, SITL's SERIAL0: tcp; default %(default)s)",
+    )
     faults = p.add_argument_group("link faults (every vehicle, both directions)")
     faults.add_argument("--loss", type=float, default=0.0, metavar="PCT", help="packet loss %%")
     faults.add_argument("--latency", type=float, default=0.0, metavar="MS")
@@ -211,7 +227,18 @@ def config_from_args(args: argparse.Namespace) -> SwarmConfig:
         fault_events=events,
         gcs_failsafe=args.gcs_failsafe,
         params=_params(args.param),
+        signing_key=_signing_key(args.signing_key),
+        trusted_link=args.trusted_link,
     )
+
+
+def _signing_key(path: str | None) -> bytes | None:
+    if path is None:
+        return None
+    try:
+        return read_key(Path(path))
+    except SigningKeyError as err:
+        raise ConfigError("signing-key", str(err)) from None
 
 
 async def run(config: SwarmConfig, duration_s: float | None) -> None:

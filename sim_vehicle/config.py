@@ -11,6 +11,7 @@ from protocols.link_faults import LinkFaults
 from protocols.tables import ConfigError, check_number
 from sim_vehicle.faults import FaultEvent
 from sim_vehicle.flavours import FLAVOURS
+from sim_vehicle.signing import TRUSTED_LINKS
 
 #: ArduPilot SITL's default location (CMAC, Canberra): lat, lon (deg), alt AMSL (m).
 DEFAULT_ORIGIN = (-35.363262, 149.165237, 584.0)
@@ -64,6 +65,12 @@ class SwarmConfig:
     gcs_failsafe: str | None = None
     #: Parameter overrides applied to every vehicle at power-on, by autopilot parameter name.
     params: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    #: Every vehicle starts with this MAVLink 2 signing key (32 bytes; None: unsigned until a
+    #: SETUP_SIGNING). Only flavours that support signing use it.
+    signing_key: bytes | None = field(default=None, repr=False)
+    #: The link that accepts unsigned frames once signing is on: "tcp" (ArduPilot's channel 0,
+    #: SITL's SERIAL0), "udp", or "none".
+    trusted_link: str = "tcp"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
@@ -142,6 +149,13 @@ class SwarmConfig:
             raise ConfigError(
                 "gcs_failsafe",
                 f"must be one of {', '.join(GCS_FAILSAFE_ACTIONS)}, got {self.gcs_failsafe!r}",
+            )
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ConfigError("signing_key", f"must be 32 bytes, got {len(self.signing_key)}")
+        if self.trusted_link not in TRUSTED_LINKS:
+            raise ConfigError(
+                "trusted_link",
+                f"must be one of {', '.join(TRUSTED_LINKS)}, got {self.trusted_link!r}",
             )
         known = FLAVOURS[self.flavour].param_names()
         for name, value in self.params.items():

@@ -19,6 +19,7 @@ import heapq
 import itertools
 import logging
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -28,10 +29,12 @@ import numpy as np
 from protocols.clock import MissionClock
 from protocols.link_faults import Direction, LinkFaults, LinkShaper
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage, Packer
+from protocols.mavlink.signing import timestamp_at
 from protocols.mavlink.transport import Address, Peer, StreamServer, UdpEndpoint
 from sim_vehicle.config import SwarmConfig
 from sim_vehicle.faults import FaultEvent, FaultKind, GpsFault
 from sim_vehicle.fleet import Fleet
+from sim_vehicle.signing import RadioSigning, initial_store
 from sim_vehicle.vehicle import Vehicle, VehicleTruth
 
 log = logging.getLogger(__name__)
@@ -89,7 +92,11 @@ class _DelayLine:
 
 
 class _Radio:
-    """The links of one vehicle (and of any impostor sharing its system id)."""
+    """The links of one vehicle (and of any impostor sharing its system id).
+
+    Each link is a signing channel of its own (`sim_vehicle.signing`), so every frame is packed
+    once per link, with that link's sequence numbers and link id, as ArduPilot's channels do.
+    """
 
     def __init__(self, swarm: Swarm, index: int, shaper: LinkShaper) -> None:
         self.swarm = swarm
@@ -100,20 +107,34 @@ class _Radio:
         self.vehicles: list[Vehicle] = []
         self.tcp: StreamServer | None = None
         self.udp: UdpEndpoint | None = None
-        self.udp_target: Address | None = None
+        port = swarm.config.tcp_port(index)
+        self.udp_target: Address | None = swarm.config.udp_target(index)
+        links = ("tcp",) * (port is not None) + ("udp",) * (self.udp_target is not None)
+        self.signing = RadioSigning(links, swarm.config.trusted_link)
 
     async def open(self, config: SwarmConfig) -> None:
         clock = self.swarm.clock.now
+        channels = self.signing.channels
         port = config.tcp_port(self.index)
         if port is not None:
             self.tcp = await StreamServer.start(
-                self.on_messages, config.tcp_host, port, on_connect=self.on_connect, clock=clock
-            )
-        self.udp_target = config.udp_target(self.index)
+                self.on_messages, config.tcp_host, port, on_connect=self.on_connect, clock=clock,
+                signing=channels["tcp"],
+            )  # fmt: skip
         if self.udp_target is not None:
             self.udp = await UdpEndpoint.open(
-                self.on_messages, (config.bind_host_for_udp(), 0), clock=clock
-            )
+                self.on_messages, (config.bind_host_for_udp(), 0), clock=clock,
+                signing=channels["udp"],
+            )  # fmt: skip
+        self.signing.load(self.vehicles[0].signing, time.time())
+
+    def packers(self, v: Vehicle) -> dict[str, Packer]:
+        """One packer per link for vehicle ``v``, signing with that link's channel."""
+        version = self.swarm.config.mavlink_version
+        return {
+            name: Packer(v.sysid, v.compid, version, signing=channel)
+            for name, channel in self.signing.channels.items()
+        }
 
     async def close(self) -> None:
         self._uplink.cancel()
@@ -146,22 +167,27 @@ class _Radio:
             if replies:
                 self.swarm.emit(v, replies)
             self.swarm.fleet.reschedule(v)
+        stored = self.vehicles[0].signing
+        if stored.version != self.signing.loaded:  # SETUP_SIGNING: active at once on every link
+            self.signing.load(stored, time.time())
 
-    def send_down(self, data: bytes) -> None:
+    def send_down(self, frames: dict[str, bytes]) -> None:
         now = self.swarm.clock.now()
         delay = self.shaper.admit(Direction.DOWNLINK, now)
         if delay is None:
             return
         if delay == 0.0:
-            self.deliver_down(data)
+            self.deliver_down(frames)
         else:
-            self._downlink.push(now + delay, self.deliver_down, data)
+            self._downlink.push(now + delay, self.deliver_down, frames)
 
-    def deliver_down(self, data: bytes) -> None:
+    def deliver_down(self, frames: dict[str, bytes]) -> None:
         if self.tcp is not None:
+            data = frames["tcp"]
             for conn in self.tcp.connections:
                 conn.send(data)
         if self.udp is not None:
+            data = frames["udp"]
             if self.udp_target is not None:
                 self.udp.sendto(data, self.udp_target)
             # Also answer anyone else who talks to this socket (e.g. a second ground station).
@@ -185,7 +211,7 @@ class Swarm:
         self.config = config
         self._radios: list[_Radio] = []
         self._radio_of: list[_Radio] = []
-        self._packers: list[Packer] = []
+        self._packers: list[dict[str, Packer]] = []
         self._timers: list[tuple[float, int, Callable[[], None]]] = []
         self._timer_seq = itertools.count()
         self._tick_waiters: list[asyncio.Future[None]] = []
@@ -207,7 +233,9 @@ class Swarm:
         self.fleet = Fleet(cfg, wait_for_client=cfg.udp_out is None)
         fault_rngs = self.fleet.fault_seed.spawn(cfg.count)
         try:
+            unix_s = time.time()
             for v in self.fleet.vehicles:
+                v.signing = initial_store(cfg.signing_key, unix_s)
                 radio = _Radio(
                     self,
                     v.index,
@@ -217,12 +245,13 @@ class Swarm:
                 await radio.open(cfg)
                 self._radios.append(radio)
                 self._radio_of.append(radio)
-                self._packers.append(Packer(v.sysid, v.compid, cfg.mavlink_version))
+                self._packers.append(radio.packers(v))
         except BaseException:
             await self.stop()
             raise
         for event in sorted(cfg.fault_events, key=lambda e: e.at_s):
             self._at(event.at_s, lambda e=event: self._apply_event(e))
+        self._at(1.0, self._signing_tick)
         self._task = asyncio.get_running_loop().create_task(self._run())
 
     async def stop(self) -> None:
@@ -339,6 +368,13 @@ class Swarm:
         """Drain vehicle ``index``'s battery below its low threshold: its failsafe reacts."""
         self.fleet.vehicles[index].inject_battery_failsafe()
 
+    def set_signing_key(self, index: int, key: bytes | None) -> None:
+        """Give vehicle ``index`` this signing key (None: all-zero, off) as a SETUP_SIGNING over
+        its trusted link would, active on its links at once."""
+        v = self.fleet.vehicles[index]
+        v.signing.install(key or bytes(32), timestamp_at(time.time()) if key else 0)
+        self._radio_of[index].signing.load(v.signing, time.time())
+
     def spawn_duplicate(self, index: int, offset_ne_m: tuple[float, float] = (3.0, 3.0)) -> int:
         """Start a second vehicle claiming vehicle ``index``'s system id, on the same links.
 
@@ -349,7 +385,7 @@ class Swarm:
         radio = self._radio_of[index]
         radio.vehicles.append(v)
         self._radio_of.append(radio)
-        self._packers.append(Packer(v.sysid, v.compid, self.config.mavlink_version))
+        self._packers.append(radio.packers(v))
         return v.index
 
     # -------------------------------------------------------------------------- internals
@@ -357,15 +393,22 @@ class Swarm:
     def emit(self, v: Vehicle, messages: list[MAVLinkMessage]) -> None:
         if not v.alive:
             return
-        packer = self._packers[v.index]
+        packers = self._packers[v.index]
         radio = self._radio_of[v.index]
         for msg in messages:
-            data = packer.pack(msg)
-            if data is not None:
-                radio.send_down(data)
+            frames = {name: packer.pack(msg) for name, packer in packers.items()}
+            if None not in frames.values():
+                radio.send_down(frames)  # type: ignore[arg-type]
 
     def _at(self, at_s: float, fn: Callable[[], None]) -> None:
         heapq.heappush(self._timers, (at_s, next(self._timer_seq), fn))
+
+    def _signing_tick(self) -> None:
+        """Once a simulated second: timestamps follow the wall clock, stored every 30 s."""
+        unix_s = time.time()
+        for radio in self._radios:
+            radio.signing.tick(radio.vehicles[0].signing, self.fleet.time_s, unix_s)
+        self._at(self.fleet.time_s + 1.0, self._signing_tick)
 
     def _set_gps(self, index: int, fault: GpsFault) -> None:
         self.fleet.set_gps(index, fault)

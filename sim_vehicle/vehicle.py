@@ -36,6 +36,7 @@ from sim_vehicle.flavours.base import (
 from sim_vehicle.params import ParamStore
 from sim_vehicle.sensors import DEGRADED_SIGMA_M
 from sim_vehicle.setpoints import Setpoint, SetpointError, decode_global, decode_local
+from sim_vehicle.signing import StoredKey
 from sim_vehicle.snapshot import Snapshot
 from sim_vehicle.streams import StreamScheduler
 
@@ -188,6 +189,8 @@ class Vehicle:
         self._next_logic = math.inf
         self._last_logic = 0.0
         self._outbox: list[MAVLinkMessage] = []
+        #: The signing key and timestamp the firmware keeps (its radio applies them).
+        self.signing = StoredKey()
 
     # ----------------------------------------------------------------------------- life cycle
 
@@ -296,6 +299,17 @@ class Vehicle:
         # Taking off from the ground by setpoint (PX4 OFFBOARD); ArduPilot ignores setpoints
         # until its takeoff has completed.
         return self.nav is Nav.GROUND and self.flavour.setpoints_on_ground and _climbs(sp)
+
+    def _on_setup_signing(self, msg: MAVLinkMessage, _now: float) -> list[MAVLinkMessage]:
+        """ArduPilot's handle_setup_signing: refused while armed, else stored and activated
+        on every link at once; an all-zero key with timestamp 0 turns signing off."""
+        if not self.flavour.supports_signing:
+            self.counters.ignored += 1
+        elif self.armed:
+            self._event(Event.SIGNING_REFUSED_ARMED)
+        else:
+            self.signing.install(bytes(msg.secret_key), msg.initial_timestamp)
+        return []
 
     def _on_set_mode(self, msg: MAVLinkMessage, now: float) -> list[MAVLinkMessage]:
         result = self.request_mode(
@@ -773,6 +787,7 @@ _HANDLERS: dict[int, Callable[[Vehicle, MAVLinkMessage, float], list[MAVLinkMess
     MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: Vehicle._on_setpoint_local,
     MAV.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: Vehicle._on_setpoint_global,
     MAV.MAVLINK_MSG_ID_SET_MODE: Vehicle._on_set_mode,
+    MAV.MAVLINK_MSG_ID_SETUP_SIGNING: Vehicle._on_setup_signing,
     MAV.MAVLINK_MSG_ID_COMMAND_LONG: commands.on_command_long,
     MAV.MAVLINK_MSG_ID_COMMAND_INT: commands.on_command_int,
     **services.HANDLERS,

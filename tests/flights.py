@@ -61,8 +61,10 @@ async def fly(
     option_changes: dict | None = None,
     during: Callable[[Swarm, MissionService], Awaitable[None]] | None = None,
     udp: bool = False,
+    setup: Callable[[Swarm], None] | None = None,
 ) -> Flight:
-    """Fly the mission once; returns when the service has ended (or fails the test on timeout)."""
+    """Fly the mission once; returns when the service has ended (or fails the test on timeout).
+    ``setup(swarm)`` runs once the emulator has started, before the service does."""
     log.info("emulator seed %d", seed)
     scenario, mission, safety = load_live(SCENARIO)
     mission = dataclasses.replace(mission, **(mission_changes or {}))
@@ -92,6 +94,8 @@ async def fly(
         else:
             swarm = Swarm(SwarmConfig(**swarm_config))
             await swarm.start()
+            if setup is not None:
+                setup(swarm)
             endpoints = [Endpoint("tcp", *swarm.endpoints(i).tcp) for i in range(5)]
             service = MissionService(scenario, mission, safety, options(), endpoints=endpoints)
             run = asyncio.create_task(service.run())

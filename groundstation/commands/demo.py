@@ -2,7 +2,8 @@
 
 Takeoff, staging, coverage to convergence and landing over real loopback MAVLink (TCP, free
 ports), with scenarios/paper-live.toml (10 m per domain unit). Writes the run folder and its
-figures, and prints where they are.
+figures, and prints where they are. ``--signed`` signs every link with a new key (the run
+folder's signing.key, mode 0600): the emulated vehicles start with it and trust no link.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
     parser.add_argument("--no-table", action="store_true", help="no live table")
+    parser.add_argument(
+        "--signed", action="store_true", help="MAVLink 2 signing on every link, required"
+    )
     add_web_argument(parser)
     add_forward_arguments(parser)
     parser.add_argument("--scenario", type=Path, default=SCENARIO, help=argparse.SUPPRESS)
@@ -37,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import asyncio
+    import dataclasses
     import logging
 
     from groundstation.config.live import load_live
@@ -53,6 +58,9 @@ def run(args: argparse.Namespace) -> int:
     scenario, mission, safety = load_live(args.scenario)
     web = web_config(args.web, mission.web)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    signing = _demo_signing(args.out) if args.signed else None
+    if signing is not None:
+        mission = dataclasses.replace(mission, signing=signing)
     swarm_config = SwarmConfig(
         count=mission.count,
         flavour=args.flavour,
@@ -60,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
         tcp_base=0,
         speedup=args.speedup,
         seed=args.seed,
+        signing_key=signing.load_key() if signing is not None else None,
+        trusted_link="none" if signing is not None else "tcp",
     )
 
     async def main():
@@ -85,3 +95,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"run folder: {args.out}")
     print(f"figures: {coverage_png} {metrics_png}")
     return 0
+
+
+def _demo_signing(out: Path):
+    """The demo's key: the run folder's signing.key, made on the first signed demo."""
+    import secrets
+
+    from groundstation.config.signing import SigningConfig
+    from protocols.mavlink.signing import timestamp_path, write_key
+
+    key_file = out / "signing.key"
+    if not key_file.exists():
+        out.mkdir(parents=True, exist_ok=True)
+        write_key(key_file, secrets.token_bytes(32))
+    return SigningConfig(key_file, None, True, timestamp_path(key_file), "--signed")

@@ -37,6 +37,7 @@
     [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config); `run`
                                    # then publishes states and metrics, takes commands there
     [mission.agent]                # optional: staleness rules of `groundstation agent`
+    [mission.signing]              # optional: MAVLink 2 signing of every link (config.signing)
 
 Times are in seconds of mission time.
 """
@@ -49,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.config.agent import AGENT_DEFAULTS, AgentConfig, parse_agent
+from groundstation.config.signing import SigningConfig, parse_signing
 from groundstation.config.web import WebConfig, parse_web
 from protocols.bus.config import BusConfig, parse_bus
 from protocols.tables import ConfigError, Table, check_number
@@ -91,6 +93,7 @@ class MissionConfig:
     bus: BusConfig | None = None  # [mission.bus]
     agent: AgentConfig = AGENT_DEFAULTS  # [mission.agent]
     web: WebConfig | None = None  # [mission.web]: the operator console
+    signing: SigningConfig | None = None  # [mission.signing]
 
     @property
     def period_s(self) -> float:
@@ -195,6 +198,7 @@ def parse_mission(table: Table, start_positions: np.ndarray, base_dir: Path) -> 
         bus=parse_bus(table.table("bus")) if table.has("bus") else None,
         agent=parse_agent(table.table("agent")),
         web=parse_web(table.table("web"), base_dir) if table.has("web") else None,
+        signing=parse_signing(table.table("signing"), base_dir) if table.has("signing") else None,
     )
     table.finish()
     return config

@@ -123,6 +123,7 @@ class LiveSource:
                 "rx_hz": json_number(link.rate_in_hz, 1) if link is not None else None,
                 "loss_pct": json_number(link.loss_pct, 1) if link is not None else None,
                 "age_s": json_number(age, 2),
+                "signing": svc.network.signing_state(sysid),
             })  # fmt: skip
         up = np.isfinite(snap.pos_domain).all(axis=1) & snap.airborne
         pair = closest_pair(snap.sysids[up], snap.pos_domain[up] * cfg.scale)

@@ -140,6 +140,7 @@ class ReplaySource:
                 "battery": int(row["battery_pct"]) if row["battery_pct"] else None,
                 "rx_hz": None, "loss_pct": None,
                 "age_s": json_number(float(row["link_age_s"]), 2),
+                "signing": row.get("signing") or "",
             })  # fmt: skip
         k = max(bisect.bisect_right(self._m_t, t) - 1, 0)
         m = self._metrics[k]

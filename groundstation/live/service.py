@@ -213,6 +213,7 @@ class MissionService(LiveAdapter):
             self.supervisor.lifecycles,
             self.supervisor.robot_of,
             {s: self.network.report(s, now) for s in self.fleet.vehicles},
+            {s: self.network.signing_state(s) for s in self.fleet.vehicles},
         )
 
     @property

@@ -14,7 +14,7 @@ from protocols.mavlink.stats import LinkReport
 COLUMNS = (("sys", "right"), ("robot", "right"), ("autopilot", "left"), ("state", "left"),
            ("mode", "left"), ("armed", "center"), ("alt m", "right"), ("age s", "right"),
            ("rx/s", "right"), ("tx/s", "right"), ("loss%", "right"),
-           ("batt", "right"))  # fmt: skip
+           ("batt", "right"), ("signing", "left"))  # fmt: skip
 
 
 def vehicle_table(
@@ -26,7 +26,9 @@ def vehicle_table(
     lifecycles: Mapping[int, VehicleLifecycle],
     robot_of: Mapping[int, int],
     links: Mapping[int, LinkReport | None],
+    signing: Mapping[int, str],
 ) -> Table:
+    """``signing``: each vehicle's signing state ('' or missing: links not signed)."""
     h = "–" if math.isnan(H) else f"{H:.5f}"
     table = Table(title=f"t = {now:7.1f} s   {phase}   H = {h}   active = {active}")
     for name, justify in COLUMNS:
@@ -48,6 +50,7 @@ def vehicle_table(
             f"{age:.1f}",
             *_link_cells(links.get(sysid)),
             f"{v.battery_pct}%" if v.battery_pct is not None else "–",
+            signing.get(sysid) or "–",
             style=style,
         )
     return table

@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -43,6 +44,7 @@ from groundstation.vehicles.recorder import LiveRecorder
 from protocols.clock import MissionClock, cancel_all
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage
 from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
+from protocols.mavlink.signing import Channel, LinkSigner, key_id, load_timestamp, save_timestamp
 
 log = logging.getLogger(__name__)
 MAV = mavlink2
@@ -54,6 +56,8 @@ SETPOINT_IDS = frozenset({
     MAV.MAVLINK_MSG_ID_MANUAL_CONTROL,
     MAV.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
 })  # fmt: skip
+#: Heartbeats between two saves of the signing timestamp (ArduPilot saves it every 30 s).
+SIGNING_SAVE_EVERY = 30
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration, yaw and yaw rate.
 VELOCITY_ONLY_MASK = 0x0DC7
 
@@ -107,7 +111,13 @@ class LiveAdapter(ABC):
         self.out_dir = out_dir
         self.stats = stats
         self.frame = MissionFrame(*mission.origin, mission.scale)
-        self.network = Network.for_mission(self.frame, mission)
+        signing = mission.signing
+        self.signer = None if signing is None else LinkSigner(
+            signing.load_key(),
+            require=signing.require,
+            timestamp=load_timestamp(signing.timestamp_file, time.time()),
+        )  # fmt: skip
+        self.network = Network.for_mission(self.frame, mission, self.signer)
         self.fleet, self.sender = self.network.fleet, self.network.sender
         self.router = self.network.router
         #: (mission time, text) of every event, as `events.log` has them.
@@ -175,14 +185,17 @@ class LiveAdapter(ABC):
             tasks: list[asyncio.Task] = []
             try:
                 tasks += await self._open()
+                if self.signer is not None:
+                    self.event(now, self._signing_line())
                 for endpoint in self.forward:
-                    mirror = open_link(endpoint, self._from_mirror, clock=self.clock.now)
+                    mirror = open_link(endpoint, self._from_mirror, clock=self.clock.now,
+                                       signing=self._channel())  # fmt: skip
                     self.mirrors.append(mirror)
                     await mirror.start()
                 on_raw = self._on_raw if self.recorder is not None or self.mirrors else None
                 for k, endpoint in enumerate(self.endpoints):
                     link = open_link(endpoint, self._on_messages, on_raw=on_raw,
-                                     clock=self.clock.now)  # fmt: skip
+                                     clock=self.clock.now, signing=self._channel())  # fmt: skip
                     self._link_index[link.name] = k
                     self.links.append(link)  # closed in `finally` even if its start fails
                     await link.start()
@@ -195,7 +208,25 @@ class LiveAdapter(ABC):
                 await self._close()  # first: no operator command reaches a closing link
                 for link in (*self.links, *self.mirrors):
                     await link.close()
+                self._save_signing_timestamp()
                 self.drain_events(self.clock.now())
+
+    def _channel(self) -> Channel | None:
+        return self.signer.channel() if self.signer is not None else None
+
+    def _signing_line(self) -> str:
+        assert self.signer is not None
+        policy = "required" if self.signer.require else "not required (unsigned frames flagged)"
+        return f"signing: every link signed with key {key_id(self.signer.key)}, signatures {policy}"
+
+    def _save_signing_timestamp(self) -> None:
+        if self.signer is not None and self.config.signing is not None:
+            path = self.config.signing.timestamp_file
+            try:
+                save_timestamp(path, self.signer.timestamp)
+            except OSError as err:
+                self.event(self.clock.now(), f"signing: cannot save the timestamp to {path}: "
+                           f"{err.strerror}")  # fmt: skip
 
     async def _schedule(self) -> None:
         period = self.config.period_s
@@ -227,6 +258,10 @@ class LiveAdapter(ABC):
         beat = gcs_heartbeat()
         k = 0
         while True:
+            if self.signer is not None:
+                self.signer.advance(time.time())
+                if k % SIGNING_SAVE_EVERY == 0:
+                    self._save_signing_timestamp()
             for link in self.links:
                 link.broadcast(beat)
             k += 1
@@ -331,6 +366,7 @@ class LiveAdapter(ABC):
                 life.autopilot.mode_name(v.custom_mode), int(v.armed),
                 health.get(sysid, -1), *(f"{x:.6g}" for x in pos), f"{v.rel_alt_m:.3f}",
                 f"{age:.3f}", "" if v.battery_pct is None else v.battery_pct,
+                self.network.signing_state(sysid),
             ))  # fmt: skip
         self.recorder.state_rows(rows)
 

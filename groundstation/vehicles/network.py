@@ -21,6 +21,7 @@ from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.commands import CommandSender
 from protocols.mavlink.link import GCS_SYSID, Link
 from protocols.mavlink.router import Router
+from protocols.mavlink.signing import LinkSigner
 from protocols.mavlink.stats import LinkReport, LinkStats
 
 MAV = mavlink2
@@ -38,9 +39,12 @@ class Network:
         sender: CommandSender,
         *,
         rebind_after_s: float = 5.0,
+        signer: LinkSigner | None = None,
     ) -> None:
         self.fleet = fleet
         self.sender = sender
+        #: The links' signing (None: unsigned links); its monitor's events are drained here.
+        self.signer = signer
         self.router: Router[Hashable] = Router(rebind_after_s=rebind_after_s)
         self.link_stats: dict[int, LinkStats] = {}
         self.link_of_source: dict[Hashable, Link] = {}
@@ -48,13 +52,16 @@ class Network:
         self.events = EventQueue()
 
     @classmethod
-    def for_mission(cls, frame: MissionFrame, mission: MissionConfig) -> Network:
+    def for_mission(
+        cls, frame: MissionFrame, mission: MissionConfig, signer: LinkSigner | None = None
+    ) -> Network:
         """A new fleet in ``frame`` and a command sender as the GCS, routed for ``mission``."""
         return cls(
             Fleet(frame),
             CommandSender(own_sysid=GCS_SYSID),
             # An id moves to another source only after silence as long as it takes to be lost.
             rebind_after_s=max(5.0, mission.lost_after_s),
+            signer=signer,
         )
 
     def on_messages(
@@ -85,8 +92,15 @@ class Network:
                 self.events.push(VehicleHeard(vehicle, link))
 
     def drain_events(self) -> list:
-        """Its own events, then the router's and the fleet's."""
-        return self.events.drain() + self.router.drain_events() + self.fleet.drain_events()
+        """Its own events, then the signing monitor's, the router's and the fleet's."""
+        signing = self.signer.monitor.drain_events() if self.signer is not None else []
+        return (
+            self.events.drain() + signing + self.router.drain_events() + self.fleet.drain_events()
+        )
+
+    def signing_state(self, sysid: int) -> str:
+        """'signed', 'unsigned', 'bad signature', 'replay'; '' when links are not signed."""
+        return self.signer.monitor.state_of(sysid) if self.signer is not None else ""
 
     def report(self, sysid: int, now: float) -> LinkReport | None:
         """Rates in and out, loss % (sequence gaps) and age of the last message of ``sysid``."""

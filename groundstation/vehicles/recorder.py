@@ -5,7 +5,8 @@
   ``mavlogdump.py`` and ``mavutil.mavlink_connection(path)`` read it). Mission time is mapped to
   epoch time from the run's start, so a sped-up run replays at mission time.
 - ``states.csv``: per control tick and vehicle: t, sysid, robot, phase, mode, armed, health,
-  x, y, z (domain units), rel_alt_m, link_age_s, battery_pct.
+  x, y, z (domain units), rel_alt_m, link_age_s, battery_pct, signing (the vehicle's signing
+  state: signed, unsigned, bad signature, replay; empty when the links are not signed).
 - ``setpoints.csv``: per control tick and controlled vehicle: t, sysid, robot, health,
   x, y, z (the position the controller used, domain units; empty when lost),
   ux, uy, uz (domain units/s), vn, ve, vd (m/s NED sent).
@@ -26,7 +27,7 @@ import numpy as np
 from groundstation.offline.run_folder import RunFolder
 
 STATES_COLUMNS = ("t", "sysid", "robot", "phase", "mode", "armed", "health", "x", "y", "z",
-                  "rel_alt_m", "link_age_s", "battery_pct")  # fmt: skip
+                  "rel_alt_m", "link_age_s", "battery_pct", "signing")  # fmt: skip
 SETPOINT_COLUMNS = ("t", "sysid", "robot", "health", "x", "y", "z", "ux", "uy", "uz",
                     "vn", "ve", "vd")  # fmt: skip
 METRICS_COLUMNS = ("t", "H", "min_barrier", "active", "latency_ms", "compute_ms", "mode", "phase")

@@ -24,6 +24,8 @@ from typing import Generic, TypeVar
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from .signing import Channel, SignedMAVLink, Verdict
+
 MAVLinkMessage = mavlink2.MAVLink_message
 
 #: Start-of-frame markers.
@@ -36,6 +38,8 @@ _IDLE_EXPECTED_LENGTH = mavlink2.HEADER_LEN_V1 + 2
 # many rejected candidates in one feed the rest of the input is discarded and counted as garbage:
 # that bounds the work per feed at about 10 ms, sparing any real frame in an MTU-sized datagram.
 _MAX_REJECTS_PER_FEED = 2048
+# pymavlink's reason for a frame its signing policy refuses.
+_SIGNATURE_REFUSED = "Invalid signature"
 # Sequence jumps of this size or more are treated as reordering/duplication, not loss.
 _SEQ_REORDER_THRESHOLD = 128
 
@@ -63,6 +67,8 @@ class LinkCounters:
     seq_lost: int = 0
     #: Sequence jumps too large to be loss: duplicated, reordered, or two senders sharing an id.
     seq_out_of_order: int = 0
+    #: Well-formed frames refused for their signature: unsigned, wrongly signed, or replayed.
+    signature_rejected: int = 0
 
     def add(self, other: LinkCounters) -> None:
         for f in fields(self):
@@ -96,6 +102,8 @@ class FrameParser:
     at its end is counted as truncated and discarded (after re-scanning it for a real frame start).
     ``datagram=False`` is for byte streams: a partial frame waits for more bytes, and
     :meth:`flush_stale` gives it up once the stream has been idle for ``stale_after_s``.
+    ``signing``: the link's signing channel (:mod:`.signing`); once it has a key, frames its
+    policy refuses are counted in ``signature_rejected`` and every verdict goes to its monitor.
     """
 
     def __init__(
@@ -104,8 +112,11 @@ class FrameParser:
         datagram: bool,
         stale_after_s: float = 1.0,
         counters: LinkCounters | None = None,
+        signing: Channel | None = None,
     ) -> None:
-        self._mav = mavlink2.MAVLink(None)
+        self._signed = None if signing is None else SignedMAVLink(signing.state)
+        self._mav = mavlink2.MAVLink(None) if self._signed is None else self._signed
+        self._monitor = signing.monitor if signing is not None else None
         # Robust parsing returns MAVLink_bad_data instead of raising, so nothing escapes feed().
         self._mav.robust_parsing = True
         self.datagram = datagram
@@ -156,6 +167,11 @@ class FrameParser:
             if msg.reason == "Bad prefix":
                 self.counters.garbage_bytes += len(msg.data)
                 return
+            if msg.reason == _SIGNATURE_REFUSED:
+                # A whole, CRC-valid frame: nothing inside it to re-scan.
+                self.counters.signature_rejected += 1
+                self._verdict(msg.data, False, now)
+                return
             # A rejected candidate frame: count it and look again from the byte after its start
             # marker, so that a real frame hidden behind a damaged one is not thrown away.
             self.counters.bad_crc += 1
@@ -171,7 +187,20 @@ class FrameParser:
             return
         self.counters.frames_ok += 1
         self._track_sequence(msg, now)
+        signed, monitor = self._signed, self._monitor
+        if monitor is not None and signed is not None and signed.signing.secret_key is not None:
+            monitor.record(msg.get_srcSystem(), signed.verdict, True, now)
         out.append(msg)
+
+    def _verdict(self, frame: bytes | bytearray, accepted: bool, now: float) -> None:
+        if self._monitor is not None and self._signed is not None:
+            sysid = frame[5] if frame[0] == MARKER_V2 else frame[3]
+            self._monitor.record(sysid, self._signed.verdict, accepted, now)
+
+    @property
+    def verdict(self) -> Verdict | None:
+        """The signature verdict of the last frame (None without a signing channel)."""
+        return None if self._signed is None else self._signed.verdict
 
     def _track_sequence(self, msg: MAVLinkMessage, now: float) -> None:
         header = msg.get_header()
@@ -310,6 +339,8 @@ class Packer:
     sysid: int
     compid: int
     mavlink_version: int = 2
+    #: The link's signing channel: frames are signed once it has a key (MAVLink 2 only).
+    signing: Channel | None = None
     unsendable: int = 0
     _mav: mavlink2.MAVLink = field(init=False, repr=False)
 
@@ -319,6 +350,8 @@ class Packer:
         if not (1 <= self.sysid <= 255 and 0 <= self.compid <= 255):
             raise ValueError(f"invalid MAVLink address ({self.sysid}, {self.compid})")
         self._mav = mavlink2.MAVLink(None, self.sysid, self.compid)
+        if self.signing is not None:
+            self._mav.signing = self.signing.state
 
     def pack(self, msg: MAVLinkMessage) -> bytes | None:
         v1 = self.mavlink_version == 1

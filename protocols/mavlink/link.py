@@ -10,9 +10,10 @@ Connection strings follow pymavlink's ``mavutil`` spelling:
   it speaks first (PX4 stays silent until it hears a heartbeat).
 
 Every link packs with its own :class:`~protocols.mavlink.codec.Packer` (the GCS's sysid/compid,
-its own sequence numbers) and reports decoded messages as ``on_messages(source, messages, now)``
-where ``source`` is a hashable key naming the link and the peer, for the router. ``on_raw`` sees
-every frame in and out (for the telemetry log).
+its own sequence numbers; with a signing channel, signed as :mod:`protocols.mavlink.signing`
+arranges it) and reports decoded messages as ``on_messages(source, messages, now)`` where
+``source`` is a hashable key naming the link and the peer, for the router. ``on_raw`` sees every
+frame in and out (for the telemetry log).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from .codec import LinkCounters, MAVLinkMessage, Packer, SourceStats
+from .signing import Channel
 from .transport import Clock, StreamConnection, UdpEndpoint, UdpPeer, connect_stream
 
 log = logging.getLogger(__name__)
@@ -91,13 +93,15 @@ class Link(ABC):
         sysid: int = GCS_SYSID,
         compid: int = GCS_COMPID,
         clock: Clock | None = None,
+        signing: Channel | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.clock = clock
         self.name = str(endpoint)
         self._on_messages = on_messages
         self._on_raw = on_raw
-        self.packer = Packer(sysid, compid)
+        self.signing = signing
+        self.packer = Packer(sysid, compid, signing=signing)
         self.frames_out = 0
         self.send_failures = 0
 
@@ -165,6 +169,7 @@ class UdpServerLink(Link):
             max_peers=4096,
             peer_idle_s=30.0,
             receive_buffer=UDP_RECEIVE_BUFFER,
+            signing=self.signing,
         )
 
     @property
@@ -203,7 +208,7 @@ class UdpClientLink(UdpServerLink):
 
     async def start(self) -> None:
         self.udp = await UdpEndpoint.open(
-            self._received, ("0.0.0.0", 0), clock=self.clock, max_peers=16
+            self._received, ("0.0.0.0", 0), clock=self.clock, max_peers=16, signing=self.signing
         )
 
     @property
@@ -249,6 +254,7 @@ class TcpClientLink(Link):
                     self.endpoint.host,
                     self.endpoint.port,
                     clock=self.clock,
+                    signing=self.signing,
                 )
             except OSError as err:
                 log.debug("%s: connect failed (%s), retry in %.1f s", self.name, err, delay)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, cast
 
 from protocols.mavlink.codec import FrameParser, LinkCounters, MAVLinkMessage, PeerTable
+from protocols.mavlink.signing import Channel
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +83,8 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     Peers are kept in a bounded table (``max_peers``, least recently heard evicted first) and
     expire after ``peer_idle_s`` without traffic, so spoofed source addresses cannot grow memory.
     Sending to an address does not create a peer; only receiving from it does.
-    ``receive_buffer`` (bytes) enlarges the socket's receive buffer.
+    ``receive_buffer`` (bytes) enlarges the socket's receive buffer. ``signing``: the signing
+    channel every peer's parser checks frames with.
     """
 
     def __init__(
@@ -93,9 +95,11 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         max_peers: int = 64,
         peer_idle_s: float = 30.0,
         receive_buffer: int | None = None,
+        signing: Channel | None = None,
     ) -> None:
         self._on_messages = on_messages
         self._clock = clock
+        self.signing = signing
         self._receive_buffer = receive_buffer
         self.peers: PeerTable[Address, UdpPeer] = PeerTable(
             self._new_peer, max_peers=max_peers, idle_timeout_s=peer_idle_s, on_evict=self._retire
@@ -138,7 +142,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
     def peer(self, address: Address) -> UdpPeer:
         """A peer handle for ``address`` (the table's if known, else a detached one for sending)."""
         known = self.peers.get(address)
-        return known if known is not None else UdpPeer(self, address, FrameParser(datagram=True))
+        return known if known is not None else self._new_peer(address)
 
     def sendto(self, data: bytes, address: Address) -> bool:
         if self._transport is None or self._transport.is_closing():
@@ -189,7 +193,7 @@ class UdpEndpoint(asyncio.DatagramProtocol):
         self.socket_errors += 1
 
     def _new_peer(self, address: Address) -> UdpPeer:
-        return UdpPeer(self, address, FrameParser(datagram=True))
+        return UdpPeer(self, address, FrameParser(datagram=True, signing=self.signing))
 
     def _retire(self, _address: Address, peer: UdpPeer) -> None:
         self.retired.add(peer.parser.counters)
@@ -212,13 +216,14 @@ class StreamConnection(asyncio.Protocol):
         clock: Clock | None = None,
         max_write_buffer: int = 256 * 1024,
         stale_after_s: float = 1.0,
+        signing: Channel | None = None,
     ) -> None:
         self._on_messages = on_messages
         self._on_connect = on_connect
         self._on_disconnect = on_disconnect
         self._clock = clock
         self.max_write_buffer = max_write_buffer
-        self.parser = FrameParser(datagram=False, stale_after_s=stale_after_s)
+        self.parser = FrameParser(datagram=False, stale_after_s=stale_after_s, signing=signing)
         self.tx = TxCounters()
         self.peername: Address | None = None
         self._transport: asyncio.Transport | None = None

@@ -122,6 +122,7 @@ class ArduPilotFlavour(Flavour):
         }
     )
     waits_for_client = True
+    supports_signing = True
     param_bytewise = False
     sysid_param = "SYSID_THISMAV"
     parameters = _PARAMS
@@ -187,6 +188,11 @@ class ArduPilotFlavour(Flavour):
             Event.GPS_LOST: (MAV.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode"),
             Event.GPS_DEGRADED: (MAV.MAV_SEVERITY_CRITICAL, "GPS Glitch or Compass error"),
             Event.GPS_RESTORED: (MAV.MAV_SEVERITY_CRITICAL, "Glitch cleared"),
+            # GCS_Signing.cpp, handle_setup_signing.
+            Event.SIGNING_REFUSED_ARMED: (
+                MAV.MAV_SEVERITY_WARNING,
+                "ERROR: Won't setup signing when armed",
+            ),
         }
     )
 

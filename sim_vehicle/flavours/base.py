@@ -90,6 +90,7 @@ class Event(enum.Enum):
     GPS_LOST = "gps_lost"
     GPS_DEGRADED = "gps_degraded"
     GPS_RESTORED = "gps_restored"
+    SIGNING_REFUSED_ARMED = "signing_refused_armed"
 
 
 @dataclass(frozen=True)
@@ -190,6 +191,9 @@ class Flavour(ABC):
     data_stream_groups: Mapping[int, tuple[int, ...]]
     #: The firmware waits for a client on its primary (TCP) port before it boots.
     waits_for_client: bool
+    #: SETUP_SIGNING installs a key and every link is signed from then on (ArduPilot); PX4's
+    #: main of 2026-03 has no MAVLink signing and ignores the message.
+    supports_signing: bool
     #: PARAM_VALUE carries integers bytewise (PX4) instead of cast to float (ArduPilot).
     param_bytewise: bool
     #: Parameter holding the system id (read-only in the emulator: it takes effect at reboot).

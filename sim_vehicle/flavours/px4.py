@@ -167,6 +167,7 @@ class PX4Flavour(Flavour):
     )
     data_stream_groups = MappingProxyType({})
     waits_for_client = False
+    supports_signing = False
     param_bytewise = True
     sysid_param = "MAV_SYS_ID"
     parameters = _PARAMS

@@ -188,7 +188,7 @@ function drawTable(frame) {
     if (!tr) {
       tr = body.insertRow();
       tr.dataset.id = v.id;
-      for (let k = 0; k < 11; k++) tr.insertCell();
+      for (let k = 0; k < 12; k++) tr.insertCell();
       const cell = tr.insertCell();
       if (state.scene.kind === "live") {
         const b = document.createElement("button");
@@ -202,9 +202,10 @@ function drawTable(frame) {
     tr.className = v.health;
     const cells = [v.id, v.robot ?? "–", v.state, v.mode, v.armed ? "yes" : "no", fmt(v.alt_m, 1),
       v.battery === null ? "–" : `${v.battery}%`, fmt(v.rx_hz, 0), fmt(v.loss_pct, 1),
-      fmt(v.age_s, 1), v.health];
+      fmt(v.age_s, 1), v.health, v.signing || "–"];
     cells.forEach((c, k) => { if (tr.cells[k].textContent !== String(c)) tr.cells[k].textContent = c; });
-    const b = tr.cells[11].firstChild;
+    tr.cells[11].className = v.signing && v.signing !== "signed" ? "unsigned" : "";
+    const b = tr.cells[12].firstChild;
     if (b) b.disabled = !state.operator;
   }
   for (const [id, tr] of rows) if (!seen.has(id)) { tr.remove(); rows.delete(id); }
