@@ -23,6 +23,7 @@ import signal
 import socket
 import sys
 import threading
+import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,7 @@ import pytest
 from pymavlink import mavutil
 from swarm_truth import closest_flying_pair
 
+from groundstation.config.keyspace import cell_size_m
 from groundstation.config.live import load_live
 from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
@@ -39,7 +41,8 @@ from groundstation.offline.simulate import FilteredVelocity, simulate
 from groundstation.safety import SafetyFilter
 from groundstation.vehicles.frames import MissionFrame
 from protocols.bus import keys
-from protocols.bus.config import BusConfig
+from protocols.bus.certs import Identity, make_certificates
+from protocols.bus.config import BusConfig, TlsConfig, for_tool
 from protocols.bus.payload import Phase, VehicleState
 from protocols.bus.query import collect
 from protocols.bus.session import open_session
@@ -67,15 +70,30 @@ def _groundstation() -> list[str]:
     return [exe]
 
 
-def write_mission(path: Path, ports: list[int], mission: str) -> Path:
-    """paper-live.toml with this swarm's TCP ports, a start command, and a bus table."""
+def write_mission(path: Path, ports: list[int], mission: str, tls: bool = False) -> Path:
+    """paper-live.toml with this swarm's TCP ports, a start command, and a bus table; ``tls``:
+    the guarded bus, the certificates in certs/ beside it (`make_certs`), the dashboard's "gs"
+    as the file's identity, and an ACL naming gs and the agents."""
     text = SCENARIO.read_text()
     vehicles = ", ".join(f'"tcp:127.0.0.1:{p}"' for p in ports)
     text, n = re.subn(r"vehicles = \[[^\]]*\]", f"vehicles = [{vehicles}]", text)
     assert n == 1
     text += f'autostart = false\n\n[mission.bus]\nname = "{mission}"\nmulticast = false\n'
+    if tls:
+        publishers = ", ".join(f'"{n}"' for n in PUBLISHERS)
+        text += '[mission.bus.tls]\nca = "certs/ca.pem"\ncertificate = "certs/gs.pem"\n'
+        text += f'key = "certs/gs.key"\n\n[mission.bus.acl]\npublishers = [{publishers}]\n'
     path.write_text(text)
     return path
+
+
+#: The guarded bus's identities: the dashboard, one per agent, and one the ACL does not name.
+PUBLISHERS = ("gs", *(f"agent-{i}" for i in range(COUNT)))
+INTRUDER = "intruder"
+
+
+def make_certs(out: Path) -> None:
+    make_certificates(out, [Identity(n) for n in (*PUBLISHERS, INTRUDER)])
 
 
 @dataclass
@@ -88,6 +106,8 @@ class Dashboard:
     last_covering: dict[int, VehicleState] = field(default_factory=dict)
     boots: dict[int, set[int]] = field(default_factory=dict)
     statuses: dict[int, dict] = field(default_factory=dict)
+    #: Every sysid in any agent's neighbour table, in any status.
+    heard: set[int] = field(default_factory=set)
     received: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -110,6 +130,7 @@ class Dashboard:
         body = json.loads(sample.payload.to_bytes())
         with self.lock:
             self.statuses[body["sysid"]] = body
+            self.heard.update(body.get("heard", ()))
 
     def phases(self) -> dict[int, Phase]:
         with self.lock:
@@ -125,6 +146,7 @@ class Team:
     bus_ports: list[int]  # peers: one listening port per agent; router: the router's, once
     router: bool
     dash: Dashboard
+    tls: bool
     workdir: Path
     procs: dict[int, asyncio.subprocess.Process] = field(default_factory=dict)
     logs: dict[int, list[Path]] = field(default_factory=dict)
@@ -136,12 +158,17 @@ class Team:
 
     def bus_args(self, index: int) -> list[str]:
         """Peers: listen on its own port, connect to every other; router: a client of it."""
+        proto = "tls" if self.tls else "tcp"
         if self.router:
-            return ["--mode", "client", "--connect", f"tcp/127.0.0.1:{self.bus_ports[0]}"]
-        args = ["--listen", f"tcp/127.0.0.1:{self.bus_ports[index]}"]
+            return ["--mode", "client", "--connect", f"{proto}/127.0.0.1:{self.bus_ports[0]}"]
+        args = ["--listen", f"{proto}/127.0.0.1:{self.bus_ports[index]}"]
         for k, p in enumerate(self.bus_ports):
             if k != index:
-                args += ["--connect", f"tcp/127.0.0.1:{p}"]
+                args += ["--connect", f"{proto}/127.0.0.1:{p}"]
+        if self.tls:
+            certs = self.workdir / "certs"
+            args += ["--tls-certificate", str(certs / f"agent-{index}.pem"),
+                     "--tls-key", str(certs / f"agent-{index}.key")]  # fmt: skip
         return args
 
     async def spawn(self, index: int) -> None:
@@ -217,12 +244,16 @@ async def team(
     faults: dict | None = None,
     router: bool = False,
     swarm_changes: dict | None = None,
+    tls: bool = False,
 ):
     """The emulator, five agents and the test's dashboard session; everything stopped after.
 
     ``router``: every session is a client of a `groundstation bus-router` process; otherwise the
     agents are peers on explicit loopback endpoints (each listens, and connects to the others).
+    ``tls``: the guarded bus (peers only): mutual TLS, a certificate per agent made as
+    `groundstation bus-certs` makes them (`make_certs`), and the ACL of `write_mission`.
     """
+    assert not (tls and router)
     log.info("emulator seed %d", seed)
     mission = load_live(SCENARIO)[1]
     # GUID_TIMEOUT ≤ [mission.agent] ghost_travel_s: a vehicle whose agent died stops in time.
@@ -234,7 +265,9 @@ async def team(
     await swarm.start()
     name = f"t{uuid.uuid4().hex[:10]}"
     ports = [swarm.endpoints(i).tcp[1] for i in range(COUNT)]
-    path = write_mission(tmp_path / "mission.toml", ports, name)
+    if tls:
+        make_certs(tmp_path / "certs")
+    path = write_mission(tmp_path / "mission.toml", ports, name, tls)
     procs: list[asyncio.subprocess.Process] = []
     if router:
         bus_ports = [_free_port()]
@@ -249,11 +282,14 @@ async def team(
         dash_bus = BusConfig(mode="client", connect=(endpoint,), multicast=False)
     else:
         bus_ports = [_free_port() for _ in range(COUNT)]
-        peers = tuple(f"tcp/127.0.0.1:{p}" for p in bus_ports)
+        proto = "tls" if tls else "tcp"
+        peers = tuple(f"{proto}/127.0.0.1:{p}" for p in bus_ports)
         dash_bus = BusConfig(connect=peers, multicast=False)
+        if tls:  # the file's identity is the dashboard's
+            dash_bus = for_tool(load_live(path)[1].bus, connect=peers, multicast=False)
     frame = MissionFrame(*mission.origin, mission.scale)
     dash = Dashboard(None, name)
-    t = Team(swarm, frame, path, name, bus_ports, router, dash, tmp_path, faults=faults or {})
+    t = Team(swarm, frame, path, name, bus_ports, router, dash, tls, tmp_path, faults=faults or {})
     watcher = asyncio.create_task(_watch_distances(swarm, frame, t.distances))
     try:
         for i in range(COUNT):
@@ -302,14 +338,65 @@ def _positions(t: Team, states: dict[int, VehicleState], indices) -> np.ndarray:
                      for i in indices])  # fmt: skip
 
 
+@contextlib.asynccontextmanager
+async def intruder(t: Team, at_domain: np.ndarray):
+    """A session with a certificate of the mission's CA that the ACL does not name, linked to
+    every agent, publishing at 10 Hz a covering vehicle 99 at ``at_domain`` and vehicle 1 with
+    sequence numbers far ahead of the real one's. Yields the session."""
+    certs = t.workdir / "certs"
+    tls = TlsConfig(certs / "ca.pem", certs / f"{INTRUDER}.pem", certs / f"{INTRUDER}.key")
+    peers = tuple(f"tls/127.0.0.1:{p}" for p in t.bus_ports)
+    session = await asyncio.to_thread(
+        open_session, BusConfig(connect=peers, multicast=False, tls=tls)
+    )
+    scenario, mission, safety = load_live(t.mission_path)
+    cell_m = cell_size_m(scenario, mission, safety)
+    enu = t.frame.enu_from_domain(at_domain)
+    cell = keys.cell_of(enu[0], enu[1], cell_m)
+    stop = threading.Event()
+
+    def publish() -> None:
+        seq = 0
+        while not stop.wait(0.1):
+            for sysid, first in ((99, 0), (t.sysid(1), 10**6)):
+                body = VehicleState(sysid=sysid, boot_id=0xBAD, seq=first + seq,
+                                    stamp_ns=time.time_ns(), phase=Phase.COVERING,
+                                    pos_enu_m=tuple(enu), vel_enu_mps=(0.0, 0.0, 0.0),
+                                    flags=0, clearance_m=0.1)  # fmt: skip
+                session.put(keys.state_key(t.mission, sysid, cell), body.encode())
+            seq += 1
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        yield session
+    finally:
+        stop.set()
+        thread.join()
+        await asyncio.to_thread(session.close)
+
+
 async def test_five_agents_reproduce_the_central_result(tmp_path: Path, reference) -> None:
+    """Over the guarded bus: mutual TLS, one certificate per agent, and the ACL, with an
+    intruder (a certificate of the CA, not in the ACL) publishing states all along that no
+    agent may take in. (The other flights use plain tcp.)"""
     H_ref, x_ref = reference
-    async with team(tmp_path) as t:
-        answers = await start_mission(t)
+    async with team(tmp_path, tls=True) as t:
+        async with intruder(t, x_ref[2]) as bad:
+            await t.until(lambda: len(list(bad.info.peers_zid())) >= COUNT,
+                          "the intruder linked to every agent")  # fmt: skip
+            answers = await start_mission(t)
+            codes = await t.wait_exit(range(COUNT))
         assert sorted(a["sysid"] for a in answers) == [t.sysid(i) for i in range(COUNT)]
         assert all(a["answer"] == "ok: starting" for a in answers), answers
-        codes = await t.wait_exit(range(COUNT))
         assert codes == dict.fromkeys(range(COUNT), 0), t.tails()
+        for sysid, status in sorted(t.dash.statuses.items()):
+            log.info("agent %d: overruns %d, neighbours %s", sysid, status["overruns"],
+                     status["neighbours"])  # fmt: skip
+        assert 99 not in t.dash.heard, t.dash.heard  # in no agent's neighbour table, ever
+        assert 99 not in t.dash.latest
+        # The intruder's vehicle-1 states have their own boot id: one taken would be a restart.
+        assert all(s["neighbours"]["restarts"] == 0 for s in t.dash.statuses.values())
         final = _positions(t, t.dash.last_covering, range(COUNT))
         problem = load_scenario(SCENARIO).problem
         H = evaluate(problem, final).H

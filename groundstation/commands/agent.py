@@ -53,6 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     bus.add_argument("--listen", action="append", metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
     bus.add_argument("--connect", action="append", metavar="ENDPOINT")
     bus.add_argument("--no-multicast", action="store_true", help="no multicast scouting")
+    bus.add_argument("--tls-certificate", type=Path, metavar="PEM", help="this agent's own")
+    bus.add_argument("--tls-key", type=Path, metavar="PEM", help="(with [mission.bus.tls])")
     parser.add_argument("--out", type=Path, metavar="DIR", help="write a run folder here")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every event")
     faults = parser.add_argument_group("fault injection on received states (tests)")
@@ -71,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.agent.runtime import Agent, AgentOptions
     from groundstation.config.live import load_live
     from groundstation.vehicles.signals import stop_signals
-    from protocols.bus.config import BusConfig, check_endpoint
+    from protocols.bus.config import BusConfig, check_endpoint, with_identity
     from protocols.link_faults import LinkFaults
     from protocols.mavlink.link import Endpoint
     from protocols.tables import ConfigError
@@ -97,10 +99,11 @@ def run(args: argparse.Namespace) -> int:
     for name in ("listen", "connect"):
         values = getattr(args, name)
         if values:
-            changes[name] = tuple(check_endpoint(v, f"--{name}") for v in values)
+            tls = bus.tls is not None
+            changes[name] = tuple(check_endpoint(v, f"--{name}", tls=tls) for v in values)
     if args.no_multicast:
         changes["multicast"] = False
-    bus = dataclasses.replace(bus, **changes)
+    bus = with_identity(dataclasses.replace(bus, **changes), args.tls_certificate, args.tls_key)
     faults = LinkFaults(args.bus_loss, args.bus_delay, args.bus_jitter)
     options = AgentOptions(
         speedup=args.speedup,

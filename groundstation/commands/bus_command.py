@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), help="override [mission.bus] mode")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT")
     parser.add_argument("--no-multicast", action="store_true")
+    parser.add_argument("--tls-certificate", type=Path, metavar="PEM", help="this session's own")
+    parser.add_argument("--tls-key", type=Path, metavar="PEM", help="(with [mission.bus.tls])")
     parser.add_argument("--expect", type=int, metavar="N", help="agents that must answer")
     parser.add_argument("--timeout", type=_positive, default=5.0, metavar="S", help="(default 5)")
 
@@ -33,13 +35,14 @@ def run(args: argparse.Namespace) -> int:
 
     from groundstation.config.keyspace import mission_name
     from groundstation.config.live import load_live
-    from protocols.bus.config import for_tool
+    from protocols.bus.config import for_tool, with_identity
     from protocols.bus.query import answered, send_command
 
     scenario, mission, _ = load_live(args.scenario)
     bus = for_tool(
         mission.bus, mode=args.mode, connect=args.connect or (), multicast=not args.no_multicast
     )
+    bus = with_identity(bus, args.tls_certificate, args.tls_key)
     body = {"sysid": args.sysid} if args.sysid is not None else None
     expect = args.expect or (1 if args.sysid is not None else mission.count)
     name = mission_name(scenario, bus)

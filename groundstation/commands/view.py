@@ -22,6 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), help="override [mission.bus] mode")
     parser.add_argument("--connect", action="append", metavar="ENDPOINT")
     parser.add_argument("--no-multicast", action="store_true")
+    parser.add_argument("--tls-certificate", type=Path, metavar="PEM", help="this session's own")
+    parser.add_argument("--tls-key", type=Path, metavar="PEM", help="(with [mission.bus.tls])")
     add_web_argument(parser)
 
 
@@ -37,12 +39,13 @@ def run(args: argparse.Namespace) -> int:
     if args.bus is not None:
         from groundstation.config.live import load_live
         from groundstation.console.bus import BusSource
-        from protocols.bus.config import for_tool
+        from protocols.bus.config import for_tool, with_identity
 
         scenario, mission, safety = load_live(args.bus)
         bus = for_tool(
             mission.bus, mode=args.mode, connect=args.connect or (), multicast=not args.no_multicast
         )
+        bus = with_identity(bus, args.tls_certificate, args.tls_key)
         source = BusSource(scenario, mission, safety, bus)
         configured = mission.web
     else:

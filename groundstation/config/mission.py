@@ -36,6 +36,9 @@
     end = "land"                   # after convergence: "land", "rtl" or "hover" (wait for operator)
     [mission.bus]                  # optional: the Zenoh bus (protocols.bus.config); `run`
                                    # then publishes states and metrics, takes commands there
+    [mission.bus.tls]              # optional: mutual TLS only (the CA, this process's
+                                   # certificate and key, relative to this file's folder)
+    [mission.bus.acl]              # optional: the certificate names that may write on the bus
     [mission.agent]                # optional: staleness rules of `groundstation agent`
     [mission.signing]              # optional: MAVLink 2 signing of every link (config.signing)
 
@@ -195,7 +198,7 @@ def parse_mission(table: Table, start_positions: np.ndarray, base_dir: Path) -> 
         max_coverage_s=table.number("max_coverage_s", 600.0, gt=0.0),
         end=table.string("end", "land", choices=END_ACTIONS),
         obstacle_timeout_s=table.number("obstacle_timeout_s", 30.0, gt=0.0),
-        bus=parse_bus(table.table("bus")) if table.has("bus") else None,
+        bus=parse_bus(table.table("bus"), base_dir) if table.has("bus") else None,
         agent=parse_agent(table.table("agent")),
         web=parse_web(table.table("web"), base_dir) if table.has("web") else None,
         signing=parse_signing(table.table("signing"), base_dir) if table.has("signing") else None,

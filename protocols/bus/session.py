@@ -7,6 +7,11 @@
 - client: every session connects to the Zenoh router(s) in `connect` (e.g. a `zenohd`, or
   `groundstation bus-router`), which relays all traffic; no multicast needed.
 - router: this session is itself a router that clients and peers can connect to.
+
+With `tls` (the guarded bus) the session speaks nothing but mutual TLS: Zenoh's link protocols
+are limited to tls, both sides show a certificate of the mission's CA, and the session listens on
+its `listen` endpoints only (none if empty: Zenoh's default tcp/[::]:0 would be an open door).
+With `acl` it also applies `BusConfig.access_control` to everything it receives.
 """
 
 from __future__ import annotations
@@ -28,6 +33,23 @@ def zenoh_config(config: BusConfig) -> zenoh.Config:
     if config.connect:
         z.insert_json5("connect/endpoints", json.dumps(list(config.connect)))
     z.insert_json5("scouting/multicast/enabled", json.dumps(config.multicast))
+    if config.tls is not None:
+        tls = config.tls
+        z.insert_json5("transport/link/protocols", json.dumps(["tls"]))
+        z.insert_json5("listen/endpoints", json.dumps(list(config.listen)))
+        for key, value in (
+            ("root_ca_certificate", str(tls.ca)),
+            ("listen_certificate", str(tls.certificate)),
+            ("listen_private_key", str(tls.key)),
+            ("connect_certificate", str(tls.certificate)),
+            ("connect_private_key", str(tls.key)),
+            ("enable_mtls", True),
+            ("verify_name_on_connect", tls.verify_name),
+        ):
+            z.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
+    acl = config.access_control()
+    if acl is not None:
+        z.insert_json5("access_control", json.dumps(acl))
     return z
 
 
