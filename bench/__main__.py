@@ -21,6 +21,7 @@ BENCHMARKS = (
     "agent_ingest",
     "eval_cli",
     "fuzz",
+    "fuzz_signing",
 )
 
 

@@ -243,3 +243,17 @@ def test_mission_signing_table(tmp_path: Path) -> None:
     (tmp_path / "open.key").chmod(0o644)
     with pytest.raises(ConfigError, match=r"mission.signing.key_file: .* mode 0644"):
         _signing({"key_file": "open.key"}, tmp_path).load_key()
+
+
+def test_short_signed_fuzz_campaign_accepts_only_genuine_frames_once() -> None:
+    """`python -m bench.fuzz_signing`, seeded and short: mutated, replayed, forged, stripped
+    and random inputs beside a genuine stream. With pymavlink's own check the far-future
+    forgeries in it lock the genuine stream out (nearly every genuine frame refused)."""
+    from bench.fuzz_signing import campaign
+
+    result = campaign(6000, seed=7)
+    assert result.uncaught == 0
+    assert result.wrongly_accepted == 0
+    assert result.genuine_refused == 0
+    assert result.genuine_sent > 1000
+    assert result.counters.signature_rejected > 2000
