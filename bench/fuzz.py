@@ -1,30 +1,42 @@
-"""Fuzz campaign: bad input into the ground station's receive path, the bus decoder and the
-scenario loader, from seeded generators (not coverage-guided), with counters and memory.
+"""Fuzz campaign: bad input into the receive paths of the ground station and of the emulator,
+the bus decoder and command queryable, and the scenario loader; with counters and memory.
 
-    python -m bench.fuzz [--inputs 1000000] [--seed 1]
+    python -m bench.fuzz [--inputs 1000000] [--loader-inputs 20000] [--seed 1] [--only b e]
+    python -m bench.fuzz --atheris a|b [--runs N | --seconds S]   (coverage-guided, see below)
 
-Targets:
+Seeded generators (numpy, the seed printed), every target:
 - (a) receive: datagrams -> FrameParser (one per source) -> Router -> Fleet, beside a reference
   fleet that gets only the valid traffic; every 2000 inputs both fleets' snapshots go through the
   control loop's tick, and the setpoints must be identical ("moved" counts those that are not).
+- (b) emulator: bytes -> FrameParser per source -> `Vehicle.handle(msg, now)` -> replies packed,
+  `Fleet.step()` between, both flavours, beside a reference rig fed only the valid ground-station
+  traffic; every physics step the states must be identical ("moved") and the truth physically
+  sane ("insane"): `bench.fuzz_emulator`.
 - (c) bus: VehicleState.decode and the command payload's target_sysid on random and mutated
   payloads; only PayloadError / ValueError may come out.
 - (d) loader: mutated scenario and mission files through `read_toml` + `parse_scenario`; only
   ConfigError (or tomllib's decode error, which `load_scenario` words as one) may come out.
+- (e) command: queries (key and payload) through the command queryable's `_on_query` of the
+  central service's bus bridge and of an agent, sans-I/O, beside reference twins fed only what a
+  correct parse yields ("moved"); operator lines through `MissionService.operator`:
+  `bench.fuzz_command`.
 
-The inputs: random bytes; valid frames mutated (bit flips, truncation, a length byte that lies,
-v1/v2 marker swaps, a garbled signature block); CRC-valid frames whose fields lie (NaN and ±inf,
-latitudes over 90°, altitudes of ±1e9 m, jumps of kilometres, wrong target ids, sequence jumps,
-unknown mode numbers, a valid vehicle's system id from another source); and the valid traffic
-at 10× its rate. Anything else raised is an "uncaught exception" and is printed with its input.
-The emulator's receive path (b) is not in this campaign yet.
+Coverage-guided (atheris, libFuzzer; `bench.fuzz_atheris`): targets (a) and (b), with the same
+counts (uncaught, moved, insane, drops, RSS). (c), (d) and (e) are seeded generators only.
+
+The inputs of (a): random bytes; valid frames mutated (bit flips, truncation, a length byte that
+lies, v1/v2 marker swaps, a garbled signature block); CRC-valid frames whose fields lie (NaN and
+±inf, latitudes over 90°, altitudes of ±1e9 m, jumps of kilometres, wrong target ids, sequence
+jumps, unknown mode numbers, a valid vehicle's system id from another source); and the valid
+traffic at 10× its rate. Those of (b) and (e) are in their modules' docstrings. Anything else
+raised is an "uncaught exception" and is printed with its input.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
-import resource
+import os
 import sys
 import time
 import tomllib
@@ -33,6 +45,9 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from bench.fuzz_command import fuzz_command
+from bench.fuzz_emulator import fuzz_emulator
+from bench.fuzz_inputs import mutated, rss_mb
 from groundstation.config.scenario import load_scenario, parse_scenario, read_toml
 from groundstation.live.loop import ControlLoop
 from groundstation.vehicles.control import Mode
@@ -48,11 +63,7 @@ MAV = mavlink2
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 VEHICLES = 5
 BODIES = (b'{"sysid": 3}', b'{"sysid": -1}', b"[1]", b'{"x": 1}', b'{"sysid": 1e400}',
-          b"\xff\xfe", b'{"sysid": "3"}', b'{"sysid": true}', b"")  # fmt: skip
-
-
-def rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+          b"\xff\xfe", b'{"sysid": "3"}', b'{"sysid": true}', b"", b"[" * 100_000)  # fmt: skip
 
 
 class Traffic:
@@ -82,7 +93,9 @@ class Traffic:
                                                       0, 0, 0),
                     MAV.MAVLink_extended_sys_state_message(0, MAV.MAV_LANDED_STATE_IN_AIR),
                 ]  # fmt: skip
-            out += [(i, m.pack(mav)) for m in msgs]
+            for m in msgs:
+                out.append((i, m.pack(mav)))
+                mav.seq = (mav.seq + 1) & 0xFF  # msg.pack does not count: consecutive, as sent
         return out
 
 
@@ -123,25 +136,6 @@ def lying_frame(rng: np.random.Generator, traffic: Traffic) -> tuple[int, bytes]
     if rng.random() < 0.3:
         mav.seq = int(rng.integers(256))  # a sequence jump
     return i, msg.pack(mav)
-
-
-def mutated(rng: np.random.Generator, data: bytes) -> bytes:
-    b = bytearray(data)
-    kind = int(rng.integers(5))
-    if kind == 0:
-        for _ in range(int(rng.integers(1, 4))):
-            k = int(rng.integers(len(b)))
-            b[k] ^= 1 << int(rng.integers(8))
-    elif kind == 1:
-        b = b[: int(rng.integers(1, len(b)))]
-    elif kind == 2 and len(b) > 1:
-        b[1] = int(rng.integers(256))  # the length field lies
-    elif kind == 3:
-        b[0] = MAV.PROTOCOL_MARKER_V1 if b[0] == MAV.PROTOCOL_MARKER_V2 else MAV.PROTOCOL_MARKER_V2
-    elif len(b) > 2:
-        b[2] |= MAV.MAVLINK_IFLAG_SIGNED  # claims a signature ...
-        b += rng.integers(0, 256, 13, dtype=np.uint8).tobytes()  # ... that is garbage
-    return bytes(b)
 
 
 def fuzz_receive(n: int, seed: int) -> dict:
@@ -306,25 +300,41 @@ def fuzz_loader(n: int, seed: int) -> dict:
     return stats | {"per_s": n / elapsed, "rss_mb": (rss0, rss_mb())}
 
 
+TARGETS = {"a": ("(a) receive", fuzz_receive), "b": ("(b) emulator", fuzz_emulator),
+           "c": ("(c) bus", fuzz_bus), "d": ("(d) loader", fuzz_loader),
+           "e": ("(e) command", fuzz_command)}  # fmt: skip
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--inputs", type=int, default=1_000_000, help="per target (a) and (c)")
+    parser.add_argument("--inputs", type=int, default=1_000_000, help="per target but (d)")
     parser.add_argument("--loader-inputs", type=int, default=20_000, help="for target (d)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--only", nargs="+", choices=sorted(TARGETS), help="these targets")
+    parser.add_argument("--atheris", choices=("a", "b"), help="coverage-guided, one target")
+    parser.add_argument("--runs", type=int, default=100_000, help="atheris: inputs")
+    parser.add_argument("--seconds", type=float, help="atheris: time instead of --runs")
     args = parser.parse_args()
-    print(f"seeded generators (not coverage-guided), seed {args.seed}")
+    if args.atheris is not None:  # a process of its own: it instruments what it imports
+        more = ["--runs", str(args.runs)]
+        if args.seconds:
+            more += ["--seconds", str(args.seconds)]
+        os.execv(sys.executable, [sys.executable, "-m", "bench.fuzz_atheris", args.atheris, *more])
+    print(f"seeded generators (not coverage-guided), seed {args.seed}", flush=True)
     failed = False
-    for name, run, n in (("(a) receive", fuzz_receive, args.inputs),
-                         ("(c) bus", fuzz_bus, args.inputs),
-                         ("(d) loader", fuzz_loader, args.loader_inputs)):  # fmt: skip
-        r = run(n, args.seed)
+    for key in args.only or sorted(TARGETS):
+        name, target = TARGETS[key]
+        cpu0 = time.process_time()
+        r = target(args.loader_inputs if key == "d" else args.inputs, args.seed)
+        per_cpu_s = r["inputs"] / (time.process_time() - cpu0)  # the rate on a shared machine
         rss0, rss1 = r.pop("rss_mb")
         rest = ", ".join(
             f"{k} {v}" for k, v in r.items() if k not in ("inputs", "per_s", "uncaught")
         )
-        print(f"{name}: {r['inputs']} inputs, {r['per_s']:.0f}/s, uncaught {r['uncaught']}, "
-              f"RSS {rss0:.0f} -> {rss1:.0f} MB; {rest}", flush=True)  # fmt: skip
-        failed |= r["uncaught"] > 0 or r.get("moved", 0) > 0
+        print(f"{name}: {r['inputs']} inputs, {r['per_s']:.0f}/s ({per_cpu_s:.0f} per CPU "
+              f"second), uncaught {r['uncaught']}, RSS {rss0:.0f} -> {rss1:.0f} MB; {rest}",
+              flush=True)  # fmt: skip
+        failed |= r["uncaught"] > 0 or r.get("moved", 0) > 0 or r.get("insane", 0) > 0
     return 1 if failed else 0
 
 

@@ -1,7 +1,8 @@
 """COMMAND_LONG / COMMAND_INT: every command is answered with a COMMAND_ACK.
 
 Unknown commands get MAV_RESULT_UNSUPPORTED; parameters that a command needs but that are not
-finite (or not valid) get MAV_RESULT_DENIED, and are counted.
+finite (or not valid) get MAV_RESULT_DENIED, and are counted. A message interval is valid up to
+what MESSAGE_INTERVAL can report (int32 microseconds, about 36 minutes).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ if TYPE_CHECKING:
 MAV = mavlink2
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces arming/disarming.
 FORCE_MAGIC = 21196.0
+#: Longest message interval (us): MESSAGE_INTERVAL.interval_us is an int32.
+MAX_INTERVAL_US = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,7 @@ def _set_message_interval(v: Vehicle, cmd: Command, now: float) -> Outcome:
         v.streams.set_interval(msg_id, 0.0, now)
     elif interval_us == 0:
         v.streams.set_interval(msg_id, None, now)
-    elif interval_us > 0:
+    elif 0 < interval_us <= MAX_INTERVAL_US:
         v.streams.set_interval(msg_id, interval_us * 1e-6, now)
     else:
         return MAV.MAV_RESULT_DENIED, []

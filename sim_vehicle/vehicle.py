@@ -467,7 +467,8 @@ class Vehicle:
         """MAV_CMD_NAV_TAKEOFF; the flavour says what its altitude (param7) means."""
         height = -float(self.dyn.pos_ned[self.body][2])
         alt_m = self.flavour.takeoff_target_m(param7, self.tuning, self.origin[2], height)
-        if alt_m is None or alt_m > _MAX_TAKEOFF_ALT_M:
+        # Over 1 km from home either way (PX4's AMSL param7 of -1e9) is no altitude: refused.
+        if alt_m is None or abs(alt_m) > _MAX_TAKEOFF_ALT_M:
             return MAV.MAV_RESULT_DENIED
         reason = None
         takeoff_mode = self.flavour.takeoff_mode

@@ -15,7 +15,7 @@ import pytest
 from protocols.bus import keys
 from protocols.bus.config import parse_bus
 from protocols.bus.payload import STATE_SIZE, Flag, PayloadError, Phase, VehicleState
-from protocols.bus.query import answered, collect
+from protocols.bus.query import answered, collect, target_sysid
 from protocols.bus.session import BusConfig, open_session
 from protocols.tables import ConfigError, Table
 
@@ -321,3 +321,20 @@ def test_cell_subscriptions_follow_the_vehicle_and_keep_what_the_cells_left_hold
     assert [(s.sysid, s.seq) for s in got] == [(12, 1)]
     cells.close()
     assert len(cells) == 0
+
+
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+
+@pytest.mark.parametrize("data", [b"[" * 100_000, b'{"a":' * 50_000, b'{"sysid": ' * 3000])
+def test_a_command_payload_nested_too_deep_is_refused_not_raised(data):
+    """Found by `bench.fuzz` (e): json's RecursionError escaped target_sysid, and with it the
+    queryable's callback: the operator got no answer instead of an error reply."""
+    with pytest.raises(ValueError, match="nested too deep"):
+        target_sysid(_Payload(data))
+    assert target_sysid(_Payload(b'{"sysid": 3}')) == 3

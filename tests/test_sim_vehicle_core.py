@@ -508,3 +508,37 @@ def test_runs_are_deterministic_for_a_seed() -> None:
 
     assert trace(3) == trace(3)
     assert trace(3) != trace(4)
+
+
+def test_a_message_interval_that_message_interval_cannot_report_is_denied() -> None:
+    """Found by `bench.fuzz` (b): 1e10 us was accepted, and the MESSAGE_INTERVAL answering the
+    next GET_MESSAGE_INTERVAL then failed to pack (int32), raising out of the receive path."""
+    h = Harness(flavour="ardupilot")
+    h.run(0.2)
+    gpi = MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    for too_long in (2.0**31, 1e10, 3e38):
+        assert h.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, too_long) == MAV.MAV_RESULT_DENIED
+    assert h.v().streams.interval(gpi) is None  # unchanged: not streamed until asked
+    assert h.command(MAV.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 2e9) == ACCEPTED  # 33 min
+    replies = h.send(MAV.MAVLink_command_long_message(1, 1, MAV.MAV_CMD_GET_MESSAGE_INTERVAL,
+                                                      0, gpi, 0, 0, 0, 0, 0, 0))  # fmt: skip
+    (interval,) = [m for m in replies if m.get_type() == "MESSAGE_INTERVAL"]
+    assert interval.interval_us == 2_000_000_000
+    assert Packer(1, 1).pack(interval) is not None
+
+
+def test_px4_refuses_a_takeoff_altitude_more_than_a_kilometre_from_home() -> None:
+    """Found by `bench.fuzz` (b): param7 = -1e9 m AMSL was "already higher than the takeoff
+    altitude" and switched an armed vehicle on the ground from POSCTL to AUTO.LOITER."""
+    h = Harness(flavour="px4")
+    h.run(0.2)
+    v = h.v()
+    assert h.command(MAV.MAV_CMD_DO_SET_MODE, 1, 3) == ACCEPTED  # POSCTL
+    assert h.command(MAV.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    home = v.truth().alt_amsl_m
+    for absurd in (-1e9, home - 1001.0, home + 1001.0):
+        assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, absurd) == (
+            MAV.MAV_RESULT_DENIED)  # fmt: skip
+        assert (v.mode.name, v.nav.value, v.armed) == ("POSCTL", "ground", True)
+    assert h.command(MAV.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, home - 999.0) == ACCEPTED
+    assert v.mode.name == "AUTO.LOITER"  # a kilometre down is still an altitude: already higher

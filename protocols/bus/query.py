@@ -109,6 +109,8 @@ def target_sysid(payload) -> int | None:
         body = json.loads(data)
     except (ValueError, UnicodeDecodeError):
         raise ValueError("the payload is not JSON") from None
+    except RecursionError:  # e.g. b"[" * 100_000: json gives up, and so do we
+        raise ValueError("the payload is nested too deep") from None
     if not isinstance(body, dict) or set(body) - {"sysid"}:
         raise ValueError('the payload must be {} or {"sysid": N}')
     sysid = body.get("sysid")
