@@ -413,11 +413,9 @@ def test_commands_and_answers_of_a_certificate_holder_outside_the_acl_are_droppe
             s.close()
 
 
-def test_bus_router_with_the_missions_acl_drops_the_intruders_states(
-    tmp_path: Path, certs: Path
-) -> None:
-    """`groundstation bus-router --mission`: a router relays, so the agents see every state
-    under the router's name; it has to apply the ACL itself, before it forwards."""
+def guarded_mission(tmp_path: Path, certs: Path) -> tuple[str, Path, str, str]:
+    """A new mission name, paper-live.toml with the guarded bus (gs's identity, the ACL), a free
+    tls endpoint, and the `groundstation` executable."""
     mission = f"t{uuid.uuid4().hex[:8]}"
     path = tmp_path / "mission.toml"
     path.write_text(
@@ -426,9 +424,17 @@ def test_bus_router_with_the_missions_acl_drops_the_intruders_states(
         + f'ca = "{certs}/ca.pem"\ncertificate = "{certs}/gs.pem"\nkey = "{certs}/gs.key"\n'
         + f"[mission.bus.acl]\npublishers = {list(PUBLISHERS)!r}\n".replace("'", '"')
     )
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     exe = shutil.which("groundstation", path=str(Path(sys.executable).parent))
     assert exe is not None
+    return mission, path, f"tls/127.0.0.1:{free_tcp_port()}", exe
+
+
+def test_bus_router_with_the_missions_acl_drops_the_intruders_states(
+    tmp_path: Path, certs: Path
+) -> None:
+    """`groundstation bus-router --mission`: a router relays, so the agents see every state
+    under the router's name; it has to apply the ACL itself, before it forwards."""
+    mission, path, endpoint, exe = guarded_mission(tmp_path, certs)
 
     async def scenario() -> None:
         router = await asyncio.create_subprocess_exec(
@@ -478,17 +484,7 @@ def test_agent_and_bus_command_with_their_own_certificates(tmp_path: Path, certs
                                                            capsys) -> None:  # fmt: skip
     """`groundstation agent --tls-certificate/--tls-key` (its vehicle not there yet: it answers
     for itself) and `bus-command` with the file's identity (gs, a publisher) and an intruder's."""
-    mission = f"t{uuid.uuid4().hex[:8]}"
-    path = tmp_path / "mission.toml"
-    path.write_text(
-        (ROOT / "scenarios" / "paper-live.toml").read_text()
-        + f'\n[mission.bus]\nname = "{mission}"\nmulticast = false\n[mission.bus.tls]\n'
-        + f'ca = "{certs}/ca.pem"\ncertificate = "{certs}/gs.pem"\nkey = "{certs}/gs.key"\n'
-        + f"[mission.bus.acl]\npublishers = {list(PUBLISHERS)!r}\n".replace("'", '"')
-    )
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
-    exe = shutil.which("groundstation", path=str(Path(sys.executable).parent))
-    assert exe is not None
+    _mission, path, endpoint, exe = guarded_mission(tmp_path, certs)
     agent = subprocess.Popen(
         [exe, "agent", str(path), "--vehicle", f"tcp:127.0.0.1:{free_tcp_port()}", "--robot", "0",
          "--listen", endpoint, "--tls-certificate", str(certs / "agent-1.pem"),
