@@ -1,6 +1,6 @@
 """Run every benchmark in turn (`make bench`), each in its own process with its defaults.
 
-python -m bench                      # all of them, about fifteen minutes
+python -m bench                      # all of them: over an hour, most of it the fuzz campaigns
 python -m bench coverage_bench ...   # only the named ones
 """
 
