@@ -44,8 +44,8 @@ PUBLISHERS = ("gs", "agent-1", "agent-2")  # "intruder" holds a certificate of t
 DEADLINE_S = 10.0
 SILENCE_S = 1.5  # how long a denied sender keeps trying while an allowed one is heard
 
-# TLS handshakes and router processes: run beside the flights, not beside their timing
-# checks (the agents' detection of a killed peer is bound to 2.5 s).
+# TLS handshakes and router processes: run in the flights' worker, one after another with
+# them, not in parallel with their timing checks (an agent's death is seen within 2.5 s).
 pytestmark = pytest.mark.xdist_group("flights")
 
 
