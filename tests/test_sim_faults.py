@@ -25,7 +25,9 @@ from sim_vehicle.server import Swarm
 MAV = mavlink2
 SEED = 99
 SPEEDUP = 4.0
-pytestmark = pytest.mark.timeout(60)
+# Wall-clock rates and durations: in the flights' worker, one after another with them, not in
+# parallel with a flight's emulator and agents.
+pytestmark = [pytest.mark.timeout(60), pytest.mark.xdist_group("flights")]
 log = logging.getLogger(__name__)
 
 
