@@ -333,6 +333,17 @@ def reference() -> tuple[float, np.ndarray]:
     return offline_reference()
 
 
+def _ends(t: Team) -> list[str]:
+    """Each agent's convergence and ending lines from its events.log (for a failure's message)."""
+    lines = []
+    for i in range(COUNT):
+        path = t.workdir / f"agent{i}-0" / "events.log"
+        text = path.read_text() if path.exists() else ""
+        lines += [f"agent {i}: {line}" for line in text.splitlines()
+                  if any(w in line for w in ("converged", "ending", "lost", "ghost"))]  # fmt: skip
+    return lines
+
+
 def _positions(t: Team, states: dict[int, VehicleState], indices) -> np.ndarray:
     return np.array([t.frame.domain_from_enu(np.array(states[t.sysid(i)].pos_enu_m))
                      for i in indices])  # fmt: skip
@@ -405,7 +416,7 @@ async def test_five_agents_reproduce_the_central_result(tmp_path: Path, referenc
         log.info("agents: H = %.6f (offline %.6f); position errors %s (5%% of size = %.3f); "
                  "closest pair %.3f m", H, H_ref, np.round(error, 4), 0.05 * size,
                  min(t.distances))  # fmt: skip
-        assert abs(H - H_ref) <= 0.02 * H_ref, (H, H_ref)
+        assert abs(H - H_ref) <= 0.02 * H_ref, (H, H_ref, _ends(t))
         assert np.all(error <= 0.05 * size), (error, final, x_ref)
         d_safe_m = load_scenario(SCENARIO).safety.d_safe * 10.0
         assert min(t.distances) >= d_safe_m

@@ -46,7 +46,9 @@ async def test_keygen_setup_refusals_and_disable(tmp_path: Path) -> None:
     assert rc == 2
     assert "exists: a key is never overwritten" in err
     key = read_key(key_file)
-    config = SwarmConfig(count=2, tcp_base=0, boot_time_s=0.5, speedup=2.0)
+    # DISARM_DELAY 0: the armed vehicle stays armed on the ground however slowly the CLI starts.
+    config = SwarmConfig(count=2, tcp_base=0, boot_time_s=0.5, speedup=2.0,
+                         params={"DISARM_DELAY": 0.0})  # fmt: skip
     async with Swarm(config) as swarm:
         # Vehicle 2 is armed (over its trusted TCP link): it must be refused, in one line.
         conn = await connect_stream(lambda *_: None, *swarm.endpoints(1).tcp)

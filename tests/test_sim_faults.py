@@ -254,14 +254,18 @@ def test_a_refused_arm_is_acked_and_explained_while_the_prearm_bit_is_set(
 
 def test_a_scheduled_arm_refusal_starts_at_its_time_and_ends_after_its_duration() -> None:
     async def main() -> None:
-        event = FaultEvent(at_s=1.0, kind=FaultKind.ARM_REFUSED, index=1, duration_s=2.0)
+        # At 4 s: starting the swarm and its link took up to 1.4 s of emulated time on a loaded
+        # machine, and the first check must come before the event.
+        event = FaultEvent(at_s=4.0, kind=FaultKind.ARM_REFUSED, index=1, duration_s=2.0)
         async with swarm_and_gcs(flavour="px4", count=2, fault_events=(event,)) as (swarm, _gcs):
             vehicle = swarm.vehicle(1)
-            assert vehicle.arm_check_failure(swarm.fleet.time_s) is None
-            await swarm.wait_until(lambda: swarm.fleet.time_s >= 1.0, timeout_s=5)
+            now = swarm.fleet.time_s
+            assert now < 4.0
+            assert vehicle.arm_check_failure(now) is None
+            await swarm.wait_until(lambda: swarm.fleet.time_s >= 4.0, timeout_s=10)
             assert vehicle.arm_check_failure(swarm.fleet.time_s) == "calibrating"
             assert swarm.vehicle(0).arm_check_failure(swarm.fleet.time_s) is None
-            await swarm.wait_until(lambda: swarm.fleet.time_s >= 3.0, timeout_s=5)
+            await swarm.wait_until(lambda: swarm.fleet.time_s >= 6.0, timeout_s=10)
             assert vehicle.arm_check_failure(swarm.fleet.time_s) is None
 
     asyncio.run(main())

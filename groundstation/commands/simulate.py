@@ -129,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         t=result.t,
         H=result.H,
         H_max=result.H_max,
+        rings=problem.domain.rings,
     )
     panels = [
         Panel("altitude z", result.positions[:, :, 2]),

@@ -13,16 +13,18 @@ from pathlib import Path
 import numpy as np
 import rtoml
 
+from groundstation.config.areas import parse_domain, parse_regions
+from groundstation.config.geo import GeoOrigin
 from groundstation.config.mission import MissionConfig, parse_mission
 from groundstation.coverage.density import Density, GaussianMixture, Raster, Uniform
-from groundstation.coverage.domain import Rect
-from groundstation.coverage.engine import CoverageProblem
+from groundstation.coverage.domain import Domain, Polygon
+from groundstation.coverage.engine import CoverageProblem, evaluate
 from groundstation.coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
 from groundstation.safety.config import DEFAULTS as SAFETY_DEFAULTS
 from groundstation.safety.config import SafetyConfig, parse_safety
 from protocols.tables import ConfigError, Table, check_array
 
-DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster")
+DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster", "polygons")
 
 
 @dataclass(frozen=True)
@@ -67,8 +69,14 @@ def read_toml(text: str) -> dict:
 
 def parse_scenario(data: dict, path: Path) -> Scenario:
     root = Table(data, "")
-    domain = _domain(root.table("domain", required=True))
-    density = _density(root.table("density", required=True), domain, path.parent)
+    # A geo file's origin and scale may come from [mission]; read here on a table of its own,
+    # so parse_mission still checks all of it.
+    raw_mission = data.get("mission")
+    mission_table = Table(raw_mission, "mission") if isinstance(raw_mission, dict) else None
+    domain, origin = parse_domain(root.table("domain", required=True), path.parent, mission_table)
+    density = _density(
+        root.table("density", required=True), domain, path.parent, origin, mission_table
+    )
     sensing_table = root.table("sensing", required=True)
     half_angle = sensing_table.number("half_angle_deg", gt=0.0, lt=90.0)
     model_name = sensing_table.string("model", "inverse_square", choices=tuple(SENSING_MODELS))
@@ -106,6 +114,8 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         tan_theta=float(np.tan(np.radians(half_angle))),
         gain=gain,
     )
+    if not evaluate(problem, np.zeros((0, 3))).H_max > 0.0:
+        raise ConfigError("density", "is zero everywhere in the domain: nothing to cover")
     return Scenario(
         path=path,
         problem=problem,
@@ -116,21 +126,12 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     )
 
 
-def _domain(t: Table) -> Rect:
-    bounds = []
-    for axis in ("x", "y"):
-        lo, hi = t.array(axis, (2,))
-        if not lo < hi:
-            raise ConfigError(
-                t.field(axis), f"must be [low, high] with low < high, got [{lo:g}, {hi:g}]"
-            )
-        bounds += [float(lo), float(hi)]
-    t.finish()
-    return Rect(*bounds)
-
-
-def _density(t: Table, domain: Rect, base: Path) -> Density:
+def _density(
+    t: Table, domain: Domain, base: Path, origin: GeoOrigin | None, mission: Table | None
+) -> Density:
     kind = t.string("kind", choices=DENSITY_KINDS)
+    if kind == "polygons":
+        return parse_regions(t, domain, base, origin, mission)
     if kind == "uniform":
         value = t.number("value", 1.0, gt=0.0)
         t.finish()
@@ -154,7 +155,7 @@ def _density(t: Table, domain: Rect, base: Path) -> Density:
         return GaussianMixture(domain, means, covariances, weights)
     file = t.string("file")
     t.finish()
-    return Raster(domain, _raster(base / file, t.field("file")))
+    return Raster(domain.bbox, _raster(base / file, t.field("file")))
 
 
 def _raster(path: Path, field: str) -> np.ndarray:
@@ -185,7 +186,7 @@ def _raster(path: Path, field: str) -> np.ndarray:
     return values
 
 
-def _robots(data: object, domain: Rect) -> np.ndarray:
+def _robots(data: object, domain: Domain) -> np.ndarray:
     if not isinstance(data, list) or not data:
         raise ConfigError("robots", "must be a non-empty array of tables ([[robots]])")
     # The common case, {position = [x, y, z]} with plain numbers, is checked as one array; every
@@ -196,10 +197,9 @@ def _robots(data: object, domain: Rect) -> np.ndarray:
         [item["position"] if ok else (0.0, 0.0, 1.0) for item, ok in zip(data, plain, strict=True)],
         dtype=float,
     )
-    x, y, z = positions.T
-    d = domain
-    inside = (d.x_min <= x) & (x <= d.x_max) & (d.y_min <= y) & (y <= d.y_max)
-    good = np.array(plain) & np.all(np.isfinite(positions), axis=1) & (z > 0) & inside
+    finite = np.all(np.isfinite(positions), axis=1)
+    inside = domain.contains(np.where(finite[:, None], positions, 0.0)[:, :2])
+    good = np.array(plain) & finite & (positions[:, 2] > 0) & inside
     for i in np.flatnonzero(~good).tolist():
         positions[i] = _robot(data[i], i, domain)
     return positions
@@ -217,15 +217,17 @@ def _plain(item: object) -> bool:
     )
 
 
-def _robot(item: object, i: int, domain: Rect) -> np.ndarray:
+def _robot(item: object, i: int, domain: Domain) -> np.ndarray:
     """One robot's position, checked field by field; raises ConfigError naming the first error."""
-    d = domain
     t = Table(item, f"robots[{i}]")
     position = check_array(t.raw("position"), t.field("position"), (3,))
     x, y, z = position.tolist()
     if z <= 0:
         raise ConfigError(t.field("position"), f"altitude must be > 0 (Assumption 1), not {z:g}")
-    if not (d.x_min <= x <= d.x_max and d.y_min <= y <= d.y_max):  # Rect.contains, one point
-        raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is outside the domain")
+    point = np.array([x, y])
+    if not domain.contains(point):
+        in_hole = isinstance(domain, Polygon) and Polygon(domain.outer).contains(point)
+        where = "in a keep-out zone" if in_hole else "outside the domain"
+        raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is {where}")
     t.finish()
     return position

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtr
 
-from groundstation.coverage.domain import Rect
+from groundstation.coverage.domain import Domain, Polygon, Rect, ring_segments
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
@@ -21,7 +21,7 @@ _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 class Uniform:
     """φ = value everywhere in the domain."""
 
-    domain: Rect
+    domain: Domain
     value_: float = 1.0
 
     def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -43,7 +43,7 @@ class Uniform:
 class GaussianMixture:
     """φ(q) = Σ_k w_k N(q; μ_k, Σ_k) with full 2×2 covariances (normalised Gaussians)."""
 
-    domain: Rect
+    domain: Domain
     means: np.ndarray  # (K, 2)
     covariances: np.ndarray  # (K, 2, 2), symmetric positive definite
     weights: np.ndarray  # (K,), ≥ 0
@@ -147,4 +147,66 @@ class Raster:
         return 4.0 * min(self.domain.width / (ncols - 1), self.domain.height / (nrows - 1))
 
 
-Density = Uniform | GaussianMixture | Raster
+@dataclass(frozen=True)
+class Regions:
+    """Piecewise constant: φ = background + Σ_k weight_k · 1[q ∈ region_k] (regions may have
+    holes; where regions overlap their weights add).
+
+    Φ in closed form: along the line y, the part of region k left of x has length
+    Σ_e s_e·max(0, x − x_e(y)) over the edges e that span y, x_e(y) where e crosses the line and
+    s_e = +1 for an edge running down (the line enters the region there, the outer ring being
+    counter-clockwise), −1 for one running up (holes run clockwise, so they subtract). That is
+    ∫_{−∞}^x, not ∫_{x_min}^x; Green's theorem only needs ∂Φ/∂x = φ. Φ kinks where the line
+    meets an edge and where y passes a vertex: `kinks` gives the engine those breakpoints, so
+    its quadrature is exact on every piece (the integrand is a trigonometric polynomial there).
+    """
+
+    domain: Domain
+    regions: tuple[Polygon, ...]
+    weights: np.ndarray  # (K,), ≥ 0
+    background: float = 0.0
+    _edges: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        a, b, w = [], [], []
+        for region, weight in zip(self.regions, np.asarray(self.weights, float), strict=True):
+            ra, rb = ring_segments(region.rings)
+            a.append(ra)
+            b.append(rb)
+            w.append(np.full(len(ra), weight))
+        a2, b2 = np.concatenate(a), np.concatenate(b)
+        sign = np.where(b2[:, 1] < a2[:, 1], 1.0, -1.0) * np.concatenate(w)
+        levels = np.unique(a2[:, 1])
+        object.__setattr__(self, "_edges", (a2, b2, sign, levels))
+
+    @property
+    def kinks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a, b, _, levels = self._edges
+        return a, b, levels
+
+    def value_and_cum_x(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, b, sign, _ = self._edges
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        shape = x.shape
+        xf, yf = x.reshape(-1, 1), y.reshape(-1, 1)
+        spans = (a[:, 1] > yf) != (b[:, 1] > yf)  # (P, E), half-open like `Polygon.contains`
+        dy = np.where(spans, b[:, 1] - a[:, 1], 1.0)
+        left = xf - (a[:, 0] + (yf - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy)  # x − x_e(y)
+        phi = self.background + np.where(spans & (left > 0), sign, 0.0).sum(axis=1)
+        Phi = self.background * (xf[:, 0] - self.domain.x_min) + (
+            np.where(spans, np.maximum(left, 0.0), 0.0) @ sign
+        )
+        return phi.reshape(shape), Phi.reshape(shape)
+
+    def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.value_and_cum_x(x, y)[0]
+
+    def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.value_and_cum_x(x, y)[1]
+
+    @property
+    def length_scale(self) -> float:
+        return self.domain.size
+
+
+Density = Uniform | GaussianMixture | Raster | Regions

@@ -37,7 +37,7 @@ from functools import cache
 import numpy as np
 
 from groundstation.coverage.density import Density
-from groundstation.coverage.domain import Rect
+from groundstation.coverage.domain import Domain
 from groundstation.coverage.neighbours import padded_table, pairs_within
 from groundstation.coverage.sensing import SensingModel
 
@@ -63,7 +63,7 @@ def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
 class CoverageProblem:
     """Everything but the robots' states: domain, density, sensing model, θ and the gain K."""
 
-    domain: Rect
+    domain: Domain
     density: Density
     sensing: SensingModel
     tan_theta: float
@@ -100,22 +100,48 @@ def _exclusive_products(factors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.prod(factors, axis=-1), (before * after)[..., : factors.shape[-1]]
 
 
-def _line_crossings(p: np.ndarray, r: np.ndarray, domain: Rect) -> np.ndarray:
-    """Angles (N, 8) where each circle meets the domain's four edge lines; 0 where it does not."""
-    out = np.zeros((len(p), 8))
-    for k, (axis, value) in enumerate(
-        ((0, domain.x_min), (0, domain.x_max), (1, domain.y_min), (1, domain.y_max))
-    ):
-        c = (value - p[:, axis]) / np.where(r > 0, r, 1.0)
-        hit = np.abs(c) < 1.0
-        c = np.clip(c, -1.0, 1.0)
-        if axis == 0:  # cos θ = c
-            a, b = np.arccos(c), TWO_PI - np.arccos(c)
-        else:  # sin θ = c
-            a, b = np.mod(np.arcsin(c), TWO_PI), np.pi - np.arcsin(c)
-        out[:, 2 * k] = np.where(hit, a, 0.0)
-        out[:, 2 * k + 1] = np.where(hit, b, 0.0)
+def _segment_crossings(
+    p: np.ndarray, r: np.ndarray, a: np.ndarray, b: np.ndarray, reach: np.ndarray
+) -> np.ndarray:
+    """Angles (N, M) where each circle (p, r) meets a segment a→b, padded with 0 (a breakpoint
+    anyway). reach (N, E): the segments each disk reaches; the others are not looked at."""
+    rows, cols = np.flatnonzero(reach.any(axis=1)), np.flatnonzero(reach.any(axis=0))
+    if not len(rows):
+        return np.zeros((len(p), 0))
+    a, b = a[cols], b[cols]
+    d = (b - a)[None, :, :]  # (1, E, 2)
+    f = a[None, :, :] - p[rows, None, :]  # (S, E, 2)
+    dd = np.sum(d * d, axis=-1)
+    fd = np.sum(f * d, axis=-1)
+    disc = fd * fd - dd * (np.sum(f * f, axis=-1) - r[rows, None] ** 2)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    found = []
+    for t in ((-fd - root) / dd, (-fd + root) / dd):
+        hit = (disc > 0) & (t >= 0.0) & (t <= 1.0)
+        q = f + t[..., None] * d
+        found.append(np.where(hit, np.mod(np.arctan2(q[..., 1], q[..., 0]), TWO_PI), 0.0))
+    angles = np.concatenate(found, axis=1)
+    width = int(np.count_nonzero(angles, axis=1).max())
+    out = np.zeros((len(p), width))
+    out[rows] = np.sort(angles, axis=1)[:, angles.shape[1] - width :]
     return out
+
+
+def _level_crossings(p: np.ndarray, r: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """Angles (N, 2L) where each circle meets the lines y = levels; 0 where it does not."""
+    c = (levels[None, :] - p[:, 1:2]) / np.where(r > 0, r, 1.0)[:, None]
+    hit = np.abs(c) < 1.0
+    s = np.arcsin(np.clip(c, -1.0, 1.0))
+    return np.concatenate(
+        [np.where(hit, np.mod(s, TWO_PI), 0.0), np.where(hit, np.pi - s, 0.0)], axis=1
+    )
+
+
+def _kinks(problem: CoverageProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where the density stops being smooth: its region edges (a, b) and its vertex levels
+    y = c (where Φ kinks); none for a smooth density."""
+    kinks = getattr(problem.density, "kinks", None)
+    return (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)) if kinks is None else kinks
 
 
 def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
@@ -137,6 +163,14 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     nodes, weights = _gauss_legendre(quad.nodes)
     piece = quad.piece_per_scale * density.length_scale
     tol = 1e-12 * domain.size
+
+    # Breakpoints come from the domain's edges and the density's kinks, for the disks that
+    # reach them; only circles that reach the domain's edges can leave it.
+    dom_a, dom_b = domain.segments()
+    kink_a, kink_b, levels = _kinks(problem)
+    seg_a, seg_b = np.concatenate([dom_a, kink_a]), np.concatenate([dom_b, kink_b])
+    reach = _segment_distance(p, seg_a, seg_b) < r[:, None]  # (N, E)
+    dom_reach = reach[:, : len(dom_a)]
 
     nb = padded_table(n, *pairs_within(p, r))  # (N, K), -1 padded
     valid = nb >= 0
@@ -165,7 +199,8 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
         np.concatenate(
             [
                 splits,
-                _line_crossings(p, r, domain),
+                _segment_crossings(p, r, seg_a, seg_b, reach),
+                _level_crossings(p, r, levels),
                 np.mod(circle_angles.reshape(n, 2 * nb.shape[1]), TWO_PI),
             ],
             axis=1,
@@ -175,10 +210,17 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     # Pieces of arc between consecutive breakpoints, kept only where they have length and lie in
     # the domain, flattened to one axis: `owner` is the circle each piece belongs to.
     lo, hi = angles[:, :-1], angles[:, 1:]
-    half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
-    mid_xy = p[:, None, :] + r[:, None, None] * np.stack([np.cos(mid), np.sin(mid)], -1)
-    owner, col = np.nonzero((hi > lo) & domain.contains(mid_xy))
-    half, mid, mid_xy = half[owner, col], mid[owner, col], mid_xy[owner, col]
+    owner, col = np.nonzero(hi > lo)
+    half, mid = 0.5 * (hi - lo)[owner, col], 0.5 * (hi + lo)[owner, col]
+    mid_xy = p[owner] + r[owner, None] * np.column_stack([np.cos(mid), np.sin(mid)])
+    # A circle that reaches no edge is all inside or all outside: one point decides.
+    straddles = dom_reach.any(axis=1)
+    keep = np.empty(len(owner), dtype=bool)
+    edgy = straddles[owner]
+    keep[edgy] = domain.contains(mid_xy[edgy])
+    whole = domain.contains(p + r[:, None] * np.array([1.0, 0.0]))
+    keep[~edgy] = whole[owner[~edgy]]
+    owner, half, mid, mid_xy = owner[keep], half[keep], mid[keep], mid_xy[keep]
     rr = r[owner]
 
     # Which neighbour disks contain each piece, and the products of their miss probabilities.
@@ -205,7 +247,9 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     inside = covered * W_without * (-prob[owner] * I_F)[:, None]  # (P, K)
     mass += per_circle(inside[covered], nb_o[covered])
 
-    edge_H, edge_mass, H_max = _right_edge(problem, p, r, miss, piece, nodes, weights)
+    edge_H, edge_mass, H_max = _boundary(
+        problem, p, r, miss, piece, nodes, weights, dom_reach[:, domain.flux_mask()]
+    )
     H += edge_H
     mass += edge_mass
 
@@ -263,7 +307,7 @@ def _arc_integrals(
     return I_phi, I_F, I_rel
 
 
-def _right_edge(
+def _boundary(
     problem: CoverageProblem,
     p: np.ndarray,
     r: np.ndarray,
@@ -271,31 +315,86 @@ def _right_edge(
     piece: float,
     nodes: np.ndarray,
     weights: np.ndarray,
+    reach: np.ndarray,
 ) -> tuple[float, np.ndarray, float]:
-    """Contributions of the edge x = x_max: to H, to each m_i, and H_max = ∫_D φ."""
-    dom = problem.domain
-    dx = dom.x_max - p[:, 0]
-    touching = np.flatnonzero(np.abs(dx) < r)
-    half_chord = np.sqrt(r[touching] ** 2 - dx[touching] ** 2)
-    ends = np.concatenate([p[touching, 1] - half_chord, p[touching, 1] + half_chord])
-    n_split = max(1, int(np.ceil(dom.height / piece)))
-    ys = np.sort(
-        np.concatenate(
-            [np.linspace(dom.y_min, dom.y_max, n_split + 1), np.clip(ends, dom.y_min, dom.y_max)]
-        )
-    )
-    lo, hi = ys[:-1], ys[1:]
-    half, mid = 0.5 * (hi - lo), 0.5 * (hi + lo)
-    y = mid[:, None] + half[:, None] * nodes
-    I_F = half * (problem.density.cum_x(np.full_like(y, dom.x_max), y) @ weights)
+    """Contributions of the domain's own boundary, ∫ Φ dy along each flux segment (D on its
+    left): to H, to each m_i, and H_max = ∫_D φ. reach (N, E): the flux segments each disk
+    reaches."""
+    seg_a, seg_b = problem.domain.segments()
+    flux = problem.domain.flux_mask()
+    a, b = seg_a[flux], seg_b[flux]
+    kink_a, kink_b, levels = _kinks(problem)
+    touching = np.flatnonzero(reach.any(axis=1))
+    d = b - a
+    length = np.hypot(d[:, 0], d[:, 1])
+    # Breakpoints in t ∈ [0, 1] along each segment: even splits (no piece long relative to the
+    # density's scale), crossings with the circles and the density's edges, and its levels.
+    n_split = np.maximum(1, np.ceil(length / piece).astype(int))
+    k = np.arange(int(n_split.max()) + 1)
+    ts = [np.minimum(k[None, :] / n_split[:, None], 1.0)]
+    ts.append(_t_circle(a, d, p[touching], r[touching]))
+    if len(levels):
+        ts.append(_t_segments(a, d, kink_a, kink_b))
+        ts.append(_t_levels(a, d, levels))
+    t = np.sort(np.concatenate(ts, axis=1), axis=1)
+    lo, hi = t[:, :-1], t[:, 1:]
+    edge, col = np.nonzero(hi > lo)
+    half, mid = 0.5 * (hi - lo)[edge, col], 0.5 * (hi + lo)[edge, col]
+    tq = mid[:, None] + half[:, None] * nodes  # (Q, G)
+    xq = a[edge, 0, None] + tq * d[edge, 0, None]
+    yq = a[edge, 1, None] + tq * d[edge, 1, None]
+    I_F = half * d[edge, 1] * (problem.density.cum_x(xq, yq) @ weights)  # dy = d_y dt
     H_max = float(np.sum(I_F))
     mass = np.zeros(len(p))
-    if len(touching) == 0:
+    if len(touching) == 0:  # only circles that reach a flux segment can cover a piece of one
         return 0.0, mass, H_max
-    covered = (dx[touching] ** 2 + (mid[:, None] - p[touching, 1]) ** 2) < r[touching] ** 2
+    mid_xy = a[edge] + mid[:, None] * d[edge]
+    rel = mid_xy[:, None, :] - p[touching][None, :, :]
+    covered = np.sum(rel * rel, axis=-1) < r[touching] ** 2  # (Q, T)
     W, W_without = _exclusive_products(np.where(covered, miss[touching], 1.0))
     mass[touching] = np.sum(covered * W_without * I_F[:, None], axis=0)
     return float(np.sum((1.0 - W) * I_F)), mass, H_max
+
+
+def _t_circle(a: np.ndarray, d: np.ndarray, p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(E, 2N): parameters t where segment a + t·d meets each circle; 0 where it does not."""
+    f = a[:, None, :] - p[None, :, :]  # (E, N, 2)
+    dd = np.sum(d * d, axis=-1)[:, None]
+    fd = np.einsum("enk,ek->en", f, d)
+    disc = fd * fd - dd * (np.sum(f * f, axis=-1) - r[None, :] ** 2)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    out = [(-fd - root) / dd, (-fd + root) / dd]
+    return np.clip(np.concatenate([np.where(disc > 0, t, 0.0) for t in out], axis=1), 0.0, 1.0)
+
+
+def _t_segments(a: np.ndarray, d: np.ndarray, c: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """(E, F): parameters t where segment a + t·d crosses segment c → e; 0 where it does not."""
+    s = e - c  # (F, 2)
+    denom = d[:, None, 0] * s[None, :, 1] - d[:, None, 1] * s[None, :, 0]
+    ok = denom != 0
+    safe = np.where(ok, denom, 1.0)
+    w = c[None, :, :] - a[:, None, :]
+    t = (w[..., 0] * s[None, :, 1] - w[..., 1] * s[None, :, 0]) / safe
+    u = (w[..., 0] * d[:, None, 1] - w[..., 1] * d[:, None, 0]) / safe
+    hit = ok & (t > 0) & (t < 1) & (u >= 0) & (u <= 1)
+    return np.where(hit, t, 0.0)
+
+
+def _t_levels(a: np.ndarray, d: np.ndarray, levels: np.ndarray) -> np.ndarray:
+    """(E, L): parameters t where segment a + t·d crosses y = levels; 0 where it does not."""
+    dy = np.where(d[:, 1] != 0, d[:, 1], 1.0)[:, None]
+    t = (levels[None, :] - a[:, 1:2]) / dy
+    return np.where((d[:, 1:2] != 0) & (t > 0) & (t < 1), t, 0.0)
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, E): distance from each point to each segment."""
+    d = b - a
+    dd = np.maximum(np.sum(d * d, axis=-1), 1e-300)
+    f = p[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("nek,ek->ne", f, d) / dd, 0.0, 1.0)
+    q = f - t[..., None] * d[None, :, :]
+    return np.hypot(q[..., 0], q[..., 1])
 
 
 def coverage_value(problem: CoverageProblem, positions: np.ndarray) -> float:

@@ -67,7 +67,7 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
     metrics_png = run_dir / "metrics.png"
     save_coverage_png(
         coverage_png, extent=extent, density=image, positions=pos,
-        tan_theta=problem.tan_theta, t=t, H=H, H_max=H_max,
+        tan_theta=problem.tan_theta, t=t, H=H, H_max=H_max, rings=problem.domain.rings,
     )  # fmt: skip
     barrier = np.array([float(r["min_barrier"]) for r in metrics])
     panels = [

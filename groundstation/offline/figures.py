@@ -19,7 +19,7 @@ from matplotlib.patches import Circle
 from matplotlib.patheffects import withStroke
 
 from groundstation.coverage.density import Density
-from groundstation.coverage.domain import Rect
+from groundstation.coverage.domain import Domain
 
 Extent = tuple[float, float, float, float]  # x_min, x_max, y_min, y_max
 _OUTLINE = [withStroke(linewidth=3.5, foreground="black", alpha=0.6)]
@@ -33,8 +33,9 @@ def robot_colors(n: int) -> list[str]:
     return [palette[i % len(palette)] for i in range(n)]
 
 
-def density_image(domain: Rect, density: Density, cells: int = 500) -> tuple[Extent, np.ndarray]:
-    """φ sampled at cell centres of a grid with about `cells` cells along the longer side.
+def density_image(domain: Domain, density: Density, cells: int = 500) -> tuple[Extent, np.ndarray]:
+    """φ sampled at cell centres of a grid with about `cells` cells along the longer side of the
+    domain's bounding box; NaN (drawn blank) outside the domain and in its keep-out zones.
 
     Returns the extent and the (rows, cols) image, rows are y from low to high.
     """
@@ -44,7 +45,8 @@ def density_image(domain: Rect, density: Density, cells: int = 500) -> tuple[Ext
     ys = domain.y_min + (np.arange(ny) + 0.5) * domain.height / ny
     x, y = np.meshgrid(xs, ys)
     extent = (domain.x_min, domain.x_max, domain.y_min, domain.y_max)
-    return extent, density.value(x, y)
+    inside = domain.contains(np.stack([x, y], axis=-1))
+    return extent, np.where(inside, density.value(x, y), np.nan)
 
 
 def _label_spots(points: np.ndarray, reach: float) -> np.ndarray:
@@ -74,14 +76,17 @@ def save_coverage_png(
     extent: Extent,
     density: np.ndarray,
     positions: np.ndarray,
-    tan_theta: float,
+    tan_theta: float | np.ndarray,
     t: np.ndarray,
     H: np.ndarray,
     H_max: float,
+    rings: tuple[np.ndarray, ...] = (),
 ) -> None:
     """Top view: density heat map, trajectories, and the sensing disks at the start and the end.
 
-    density: (rows, cols) image over `extent`; positions: (T, N, 3) domain units; t, H: (T,).
+    density: (rows, cols) image over `extent`; positions: (T, N, 3) domain units; t, H: (T,);
+    tan_theta: one for all, or one per robot (N,); rings: the domain's boundary (the outer ring,
+    then the keep-out zones, drawn hatched).
     Start disks are dashed and faint, end disks solid in the robot's colour; each robot's id is
     written by its end point, and the legend gives its altitude at the start and the end.
     """
@@ -93,6 +98,14 @@ def save_coverage_png(
         density, origin="lower", extent=extent, cmap="viridis", vmin=0.0, interpolation="bilinear"
     )
     fig.colorbar(image, ax=ax, shrink=0.7, pad=0.02, label="density φ")
+    ax.set_facecolor("#d9d9d9")
+    for k, ring in enumerate(rings):
+        closed = np.vstack([ring, ring[:1]])
+        if k:
+            ax.fill(*closed.T, fc="#8c8c8c", ec="black", lw=1.2, hatch="//", alpha=0.9)
+        else:
+            ax.plot(*closed.T, color="white", lw=2.0, path_effects=_OUTLINE)
+    tan_each = np.broadcast_to(np.asarray(tan_theta, dtype=float), (positions.shape[1],))
     colors = robot_colors(positions.shape[1])
     ends = positions[-1, :, :2]
     spots = _label_spots(ends, 0.03 * max(x1 - x0, y1 - y0))
@@ -102,11 +115,17 @@ def save_coverage_png(
         start, end = track[0], track[-1]
         ax.add_patch(
             Circle(
-                start[:2], start[2] * tan_theta, fill=False, ec="white", lw=1.2, ls="--", alpha=0.55
+                start[:2],
+                start[2] * tan_each[i],
+                fill=False,
+                ec="white",
+                lw=1.2,
+                ls="--",
+                alpha=0.55,
             )
         )
         ax.add_patch(
-            Circle(end[:2], end[2] * tan_theta, fill=False, ec=color, lw=2.2, path_effects=_HALO)
+            Circle(end[:2], end[2] * tan_each[i], fill=False, ec=color, lw=2.2, path_effects=_HALO)
         )
         ax.plot(track[:, 0], track[:, 1], color=color, lw=2.2, path_effects=_OUTLINE)
         ax.plot(*start[:2], "o", ms=9, mfc="none", mec=color, mew=2.2, path_effects=_OUTLINE)

@@ -64,7 +64,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from groundstation.coverage.domain import Rect
+from groundstation.coverage.domain import Domain
 from groundstation.coverage.neighbours import pairs_within
 from groundstation.safety.active_set import solve_blocks
 from groundstation.safety.barriers import (
@@ -91,6 +91,7 @@ from groundstation.safety.qp import (
     QPSolution,
     SlotQP,
 )
+from groundstation.safety.walls import fence_walls, wall_terms
 
 ACCEPT_TOL = 1e-6  # largest row violation (speed units) accepted from OSQP
 # Pair rows ask for this much more (speed units, see `_with_margin`), so that round-off in a
@@ -169,7 +170,7 @@ class SafetyFilter:
     def __init__(
         self,
         config: SafetyConfig,
-        domain: Rect,
+        domain: Domain,
         *,
         period_s: float | None = None,
         max_clearance: float = 0.0,
@@ -189,6 +190,7 @@ class SafetyFilter:
         self.max_clearance = max_clearance
         self.active_set_rounds = active_set_rounds
         self.fence = config.fence(domain)
+        self.walls = fence_walls(domain)
         self.alpha = ClassK(config.alpha, config.alpha_gain, period_s)
         self.polygon = SpeedPolygon.inscribed(config.max_speed)
         self.v = speed_bound(config)
@@ -234,6 +236,7 @@ class SafetyFilter:
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
         box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
         terms, obstacle = self._enforced(pos, terms, obstacle)
+        obstacle = self._with_walls(pos, obstacle)
         solo = _obstacle_rows(obstacle, box, self.config.max_speed)
         candidates = _candidates(n, terms, box, obstacle)
         if centralized:
@@ -270,6 +273,22 @@ class SafetyFilter:
         )  # fmt: skip
         np.minimum.at(barrier, terms.ego, terms.h)
         return terms
+
+    def _with_walls(self, pos: np.ndarray, obstacle: ObstacleTerms | None) -> ObstacleTerms | None:
+        """The obstacle rows and the fence's wall rows (`walls`), whatever the mode: the fence
+        is always on. Walls do not lower the barrier: that is the collision margin."""
+        if self.walls is None:
+            return obstacle
+        c = self.config
+        walls = wall_terms(
+            pos, *self.walls, margin=c.fence_margin, alpha=self.alpha, v=self.v,
+            reach=c.fence_margin + 2.0 * self.v * c.horizon_s,
+        )  # fmt: skip
+        if obstacle is None:
+            return walls
+        return ObstacleTerms(*(np.concatenate([x, y]) for x, y in zip(
+            (obstacle.ego, obstacle.k, obstacle.h, obstacle.normal, obstacle.bound),
+            (walls.ego, walls.k, walls.h, walls.normal, walls.bound), strict=True)))  # fmt: skip
 
     def _enforced(
         self, pos: np.ndarray, terms: PairTerms, obstacle: ObstacleTerms | None
@@ -317,6 +336,7 @@ class SafetyFilter:
         barrier = np.array([terms.h.min() if len(j) else np.inf])
         obstacle = self._obstacle_terms(pos[:1], radii[:1], obstacles, barrier, extra)
         terms, obstacle = self._enforced(pos, terms, obstacle)
+        obstacle = self._with_walls(pos[:1], obstacle)
         box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
         solo = _obstacle_rows(obstacle, box, self.config.max_speed)
