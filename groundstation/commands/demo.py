@@ -1,7 +1,7 @@
 """Fly the paper's experiment live: an embedded 5-vehicle sim_vehicle swarm and the service.
 
 Takeoff, staging, coverage to convergence and landing over real loopback MAVLink (TCP, free
-ports), with scenarios/paper-live.toml (10 m per domain unit). Writes the run folder and its
+ports), with scenarios/paper-live.toml (10 m per domain unit) or ``--scenario FILE``. Writes the run folder and its
 figures, and prints where they are. ``--signed`` signs every link with a new key (the run
 folder's signing.key, mode 0600): the emulated vehicles start with it and trust no link.
 """
@@ -36,7 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     add_web_argument(parser)
     add_forward_arguments(parser)
-    parser.add_argument("--scenario", type=Path, default=SCENARIO, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--scenario",
+        type=Path,
+        default=SCENARIO,
+        metavar="FILE",
+        help="a scenario with a [mission], one emulated vehicle per entry of its vehicles (default scenarios/paper-live.toml; "
+        "e.g. scenarios/hillside-search.toml, a polygon search area with a keep-out zone)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -42,8 +42,8 @@ def parse_domain(t: Table, base: Path, mission: Table | None) -> tuple[Domain, G
     if len({kinds[k] for k in given}) > 1:
         raise ConfigError(t.path, "give one of x/y, polygon or file, not several")
     if t.has("file"):
-        origin = geo_origin(t, mission)
         areas = read_areas(base / t.string("file"), t.field("file"))
+        origin = geo_origin(t, mission)
         if areas.area is None:
             raise ConfigError(t.field("file"), "holds no search area (a polygon that is neither "
                               "keep_out nor a probability region with a 'poa')")  # fmt: skip
@@ -105,9 +105,9 @@ def parse_regions(
     polygons, weights = [], []
     if t.has("file"):
         prop = t.string("property", "poa")
-        origin = origin or geo_origin(t, mission)
         path = base / t.string("file")
         areas = read_areas(path, t.field("file"))
+        origin = origin or geo_origin(t, mission)
         for k, shape in enumerate(areas.shapes):
             value = shape.properties.get(prop)
             if value is None or isinstance(value, bool):

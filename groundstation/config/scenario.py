@@ -37,6 +37,7 @@ class Scenario:
     positions: np.ndarray  # (N, 3) domain units, file order = robot ids 0, 1, …
     mission: MissionConfig | None = None  # [mission]: how `groundstation run` flies it
     safety: SafetyConfig = SAFETY_DEFAULTS  # [safety]: the barrier filter's settings
+    data_files: tuple[str, ...] = ()  # files it names ([domain] and [density] file), as written
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -116,6 +117,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     )
     if not evaluate(problem, np.zeros((0, 3))).H_max > 0.0:
         raise ConfigError("density", "is zero everywhere in the domain: nothing to cover")
+    named = (data["domain"].get("file"), data["density"].get("file"))
     return Scenario(
         path=path,
         problem=problem,
@@ -123,6 +125,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         positions=positions,
         mission=mission,
         safety=safety,
+        data_files=tuple(dict.fromkeys(f for f in named if isinstance(f, str))),
     )
 
 

@@ -55,7 +55,8 @@ def clean_ring(vertices: Sequence[Sequence[float]] | np.ndarray, name: str) -> n
     bad = ~np.all(np.isfinite(ring), axis=1)
     if bad.any():
         raise ShapeError(f"{name}: vertex {int(np.argmax(bad))} is not finite")
-    keep = np.any(ring != np.roll(ring, 1, axis=0), axis=1)  # drops repeats, the closing one too
+    # Drops a vertex equal to the next one: repeats, and a closing copy of the first vertex.
+    keep = np.any(ring != np.roll(ring, -1, axis=0), axis=1)
     if len(ring) and not keep.any():
         keep[0] = True
     ring = ring[keep]

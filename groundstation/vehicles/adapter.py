@@ -181,7 +181,9 @@ class LiveAdapter(ABC):
         self._begin(now)
         with contextlib.ExitStack() as stack:
             if self.out_dir is not None:
-                self.recorder = stack.enter_context(LiveRecorder(self.out_dir, self.scenario.path))
+                self.recorder = stack.enter_context(
+                    LiveRecorder(self.out_dir, self.scenario.path, self.scenario.data_files)
+                )
             tasks: list[asyncio.Task] = []
             try:
                 tasks += await self._open()

@@ -41,10 +41,23 @@ def _f(value: float) -> str:
 class LiveRecorder(RunFolder):
     """The writers of one run folder; use as a context manager."""
 
-    def __init__(self, out_dir: str | Path, scenario_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        out_dir: str | Path,
+        scenario_path: Path | None = None,
+        data_files: tuple[str, ...] = (),
+    ) -> None:
+        """``data_files``: the scenario's files (geo areas, rasters) as it names them; each
+        relative one is copied beside the copy of the scenario, so the run folder loads alone."""
         super().__init__(out_dir)
         if scenario_path is not None:
             shutil.copyfile(scenario_path, self.out_dir / "scenario.toml")
+            for name in data_files:
+                relative = Path(name)
+                if not relative.is_absolute() and ".." not in relative.parts:
+                    target = self.out_dir / relative
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(scenario_path.parent / relative, target)
         self._epoch0 = time.time()
         self._tlog = self._open("telemetry.tlog", "wb")
         self._events = self._open("events.log", buffering=1)
