@@ -109,7 +109,7 @@ def test_a_plan_exclusion_circle_is_a_hole_covering_the_whole_circle(tmp_path: P
     theta = np.linspace(0, 2 * np.pi, 720)
     circle = c + radius_m * np.column_stack([np.cos(theta), np.sin(theta)])
     assert np.all(hole.contains(circle * 0.9999 + c * 0.0001))
-    domain = f'file = "f.plan"\norigin = [-35.363262, 149.165237, 584.0]\nscale = 10.0'
+    domain = 'file = "f.plan"\norigin = [-35.363262, 149.165237, 584.0]\nscale = 10.0'
     x, y = c / 10.0
     assert refused(scenario(tmp_path, domain, x=x, y=y)).endswith("is in a keep-out zone")
 

@@ -1,8 +1,8 @@
 """Fly the paper's experiment live: an embedded 5-vehicle sim_vehicle swarm and the service.
 
 Takeoff, staging, coverage to convergence and landing over real loopback MAVLink (TCP, free
-ports), with scenarios/paper-live.toml (10 m per domain unit) or ``--scenario FILE``. Writes the run folder and its
-figures, and prints where they are. ``--signed`` signs every link with a new key (the run
+ports), with scenarios/paper-live.toml (10 m per domain unit) or ``--scenario FILE``. Writes the
+run folder and its figures, and prints where they are. ``--signed`` signs every link with a new key (the run
 folder's signing.key, mode 0600): the emulated vehicles start with it and trust no link.
 """
 
@@ -41,8 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=SCENARIO,
         metavar="FILE",
-        help="a scenario with a [mission], one emulated vehicle per entry of its vehicles (default scenarios/paper-live.toml; "
-        "e.g. scenarios/hillside-search.toml, a polygon search area with a keep-out zone)",
+        help="a scenario with a [mission], one emulated vehicle per entry of its vehicles "
+        "(default scenarios/paper-live.toml; e.g. scenarios/hillside-search.toml, a polygon "
+        "search area with a keep-out zone)",
     )
 
 
