@@ -2,8 +2,9 @@
 
 Takeoff, staging, coverage to convergence and landing over real loopback MAVLink (TCP, free
 ports), with scenarios/paper-live.toml (10 m per domain unit) or ``--scenario FILE``. Writes the
-run folder and its figures, and prints where they are. ``--signed`` signs every link with a new key (the run
-folder's signing.key, mode 0600): the emulated vehicles start with it and trust no link.
+run folder and its figures, and prints where they are. ``--signed`` signs every link with a new
+key (the run folder's signing.key, mode 0600): the emulated vehicles start with it and trust no
+link.
 """
 
 from __future__ import annotations
