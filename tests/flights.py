@@ -62,11 +62,12 @@ async def fly(
     during: Callable[[Swarm, MissionService], Awaitable[None]] | None = None,
     udp: bool = False,
     setup: Callable[[Swarm], None] | None = None,
+    scenario_path: Path = SCENARIO,
 ) -> Flight:
     """Fly the mission once; returns when the service has ended (or fails the test on timeout).
     ``setup(swarm)`` runs once the emulator has started, before the service does."""
     log.info("emulator seed %d", seed)
-    scenario, mission, safety = load_live(SCENARIO)
+    scenario, mission, safety = load_live(scenario_path)
     mission = dataclasses.replace(mission, **(mission_changes or {}))
     safety = dataclasses.replace(safety, **(safety_changes or {}))
     service_box: list[MissionService] = []

@@ -87,7 +87,7 @@ def area_integral(problem: CoverageProblem, positions: np.ndarray, weight) -> fl
 
 
 def reference_H(problem: CoverageProblem, positions: np.ndarray) -> float:
-    P = problem.sensing.prob(positions[:, 2])
+    P = problem.detection(positions[:, 2])[0]
     return area_integral(problem, positions, lambda c: 1.0 - np.prod(np.where(c, 1 - P, 1.0), 1))
 
 
@@ -97,7 +97,7 @@ def reference_H_max(problem: CoverageProblem, positions: np.ndarray) -> float:
 
 def reference_mass(problem: CoverageProblem, positions: np.ndarray, i: int) -> float:
     """m_i = ∬_{B_i ∩ D} Π_{j≠i} (1 − P_j 1_j) φ dA."""
-    P = problem.sensing.prob(positions[:, 2])
+    P = problem.detection(positions[:, 2])[0]
     others = np.arange(len(positions)) != i
 
     def weight(c: np.ndarray) -> np.ndarray:
@@ -110,7 +110,7 @@ def reference_boundary(problem: CoverageProblem, positions: np.ndarray, i: int):
     """(m_b,i, ∫_{∂B_i ∩ D} (q − p_i) (P_N − P_{N∖i}) φ ds), by quadrature in θ."""
     p, z = positions[:, :2], positions[:, 2]
     r = problem.radius(z)
-    P = problem.sensing.prob(z)
+    P = problem.detection(z)[0]
     others = np.arange(len(p)) != i
 
     def integrand_weight(theta: np.ndarray) -> np.ndarray:

@@ -218,3 +218,34 @@ def test_rings_are_cleaned_and_oriented() -> None:
     assert dom.area == pytest.approx(4.0 - 0.5)
     assert dom.contains(np.array([[0.2, 0.2], [1.0, 0.8], [3.0, 1.0]])).tolist() == [
         True, False, False]  # fmt: skip
+
+
+def mixed(domain) -> CoverageProblem:
+    """Three drones of different makes: the [sensing] camera, a wide one, a sharp one."""
+    from groundstation.coverage.engine import Camera
+    from groundstation.coverage.sensing import exponential
+
+    wide, sharp = (
+        Camera(float(np.tan(np.radians(50.0))), inverse_square(1.0)),
+        Camera(float(np.tan(np.radians(20.0))), exponential(1.5)),
+    )
+    cams = (Camera(TAN, inverse_square()), wide, sharp)
+    return CoverageProblem(domain, gaussian(domain), inverse_square(), TAN, cameras=cams)
+
+
+def test_mixed_cameras_match_the_reference_and_the_derivative_of_H() -> None:
+    prob = mixed(DOMAIN)
+    x = np.array([[2.4, 1.2, 1.0], [1.0, 1.9, 0.7], [3.3, 0.6, 1.6]])
+    state = evaluate(prob, x)
+    assert state.H == pytest.approx(reference_H(prob, x), abs=1e-6)
+    for i in range(3):
+        assert state.mass[i] == pytest.approx(reference_mass(prob, x, i), abs=1e-6)
+        mb, moment = reference_boundary(prob, x, i)
+        assert state.boundary_mass[i] == pytest.approx(mb, abs=1e-6)
+        np.testing.assert_allclose(state.gradient[i, :2], moment / prob.radius(x[:, 2])[i],
+                                   atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(state.gradient, _fd_gradient(prob, x), atol=2e-6)
+    # Robot ids pick the cameras: the same drones listed in another order give the same H.
+    order = np.array([2, 0, 1])
+    assert evaluate(prob, x[order], robots=order).H == pytest.approx(state.H, abs=1e-13)
+    assert evaluate(prob, x[order]).H != pytest.approx(state.H, abs=1e-6)

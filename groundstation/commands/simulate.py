@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         extent=extent,
         density=image,
         positions=result.positions,
-        tan_theta=problem.tan_theta,
+        tan_theta=problem.tan_thetas(result.positions.shape[1]),
         t=result.t,
         H=result.H,
         H_max=result.H_max,

@@ -27,7 +27,9 @@ from protocols.bus.config import BusConfig
 def neighbour_reach(scenario: Scenario, mission: MissionConfig, safety: SafetyConfig) -> float:
     """The largest planar distance (domain units) at which a vehicle can be a neighbour."""
     v = speed_bound(safety)
-    disks = 2.0 * safety.z_max * scenario.problem.tan_theta
+    problem = scenario.problem
+    widest = max([problem.tan_theta, *(c.tan_theta for c in problem.cameras)])
+    disks = 2.0 * safety.z_max * widest
     extra = (mission.tracking_margin_m + 2.0 * mission.max_position_error_m) / mission.scale
     filter_reach = safety_reach(safety) + extra + v * mission.agent.ghost_travel_s
     return float(max(disks, filter_reach))

@@ -18,7 +18,7 @@ from groundstation.config.geo import GeoOrigin
 from groundstation.config.mission import MissionConfig, parse_mission
 from groundstation.coverage.density import Density, GaussianMixture, Raster, Uniform
 from groundstation.coverage.domain import Domain, Polygon
-from groundstation.coverage.engine import CoverageProblem, evaluate
+from groundstation.coverage.engine import Camera, CoverageProblem, evaluate
 from groundstation.coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
 from groundstation.safety.config import DEFAULTS as SAFETY_DEFAULTS
 from groundstation.safety.config import SafetyConfig, parse_safety
@@ -79,21 +79,13 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         root.table("density", required=True), domain, path.parent, origin, mission_table
     )
     sensing_table = root.table("sensing", required=True)
-    half_angle = sensing_table.number("half_angle_deg", gt=0.0, lt=90.0)
-    model_name = sensing_table.string("model", "inverse_square", choices=tuple(SENSING_MODELS))
-    if model_name in MODELS_WITH_REFERENCE:
-        z_ref = sensing_table.number("reference_altitude", gt=0.0)
-    elif sensing_table.has("reference_altitude"):
-        raise ConfigError(
-            sensing_table.field("reference_altitude"), f"not used by model {model_name!r}"
-        )
-    else:
-        z_ref = 1.0
+    default_camera = _camera(sensing_table, None)
+    half_angle, model_name, z_ref = default_camera
     sensing_table.finish()
     controller = root.table("controller")
     gain = controller.number("gain", 1.0, gt=0.0)
     controller.finish()
-    positions = _robots(root.raw("robots"), domain)
+    positions, camera_specs = _robots(root.raw("robots"), domain, default_camera)
     mission = (
         parse_mission(root.table("mission"), positions, path.parent)
         if root.has("mission")
@@ -114,6 +106,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
         sensing=SENSING_MODELS[model_name](z_ref),
         tan_theta=float(np.tan(np.radians(half_angle))),
         gain=gain,
+        cameras=_cameras(camera_specs, default_camera),
     )
     if not evaluate(problem, np.zeros((0, 3))).H_max > 0.0:
         raise ConfigError("density", "is zero everywhere in the domain: nothing to cover")
@@ -189,7 +182,45 @@ def _raster(path: Path, field: str) -> np.ndarray:
     return values
 
 
-def _robots(data: object, domain: Domain) -> np.ndarray:
+CameraSpec = tuple[float, str, float]  # half-angle (deg), model name, reference altitude
+CAMERA_KEYS = ("half_angle_deg", "model", "reference_altitude")
+
+
+def _camera(t: Table, default: CameraSpec | None) -> CameraSpec:
+    """[sensing]'s camera, or a robot's (`default`: [sensing]'s, for the keys it leaves out)."""
+    if default is None:
+        half_angle = t.number("half_angle_deg", gt=0.0, lt=90.0)
+        model_name = t.string("model", "inverse_square", choices=tuple(SENSING_MODELS))
+    else:
+        half_angle = t.number("half_angle_deg", default[0], gt=0.0, lt=90.0)
+        model_name = t.string("model", default[1], choices=tuple(SENSING_MODELS))
+    if model_name in MODELS_WITH_REFERENCE:
+        inherited = default is not None and default[1] in MODELS_WITH_REFERENCE
+        z_ref = t.number("reference_altitude", default[2] if inherited else None, gt=0.0)
+    elif t.has("reference_altitude"):
+        raise ConfigError(t.field("reference_altitude"), f"not used by model {model_name!r}")
+    else:
+        z_ref = 1.0
+    return float(half_angle), model_name, float(z_ref)
+
+
+def _cameras(specs: list[CameraSpec | None], default: CameraSpec) -> tuple[Camera, ...]:
+    """One camera per robot when any robot has its own; () when all have [sensing]'s."""
+    if all(spec is None or spec == default for spec in specs):
+        return ()
+    models = {}
+    cameras = []
+    for spec in specs:
+        half, name, z_ref = spec or default
+        model = models.setdefault((name, z_ref), SENSING_MODELS[name](z_ref))
+        cameras.append(Camera(float(np.tan(np.radians(half))), model))
+    return tuple(cameras)
+
+
+def _robots(
+    data: object, domain: Domain, default: CameraSpec
+) -> tuple[np.ndarray, list[CameraSpec | None]]:
+    """Positions (N, 3), and each robot's camera where it sets one (None: [sensing]'s)."""
     if not isinstance(data, list) or not data:
         raise ConfigError("robots", "must be a non-empty array of tables ([[robots]])")
     # The common case, {position = [x, y, z]} with plain numbers, is checked as one array; every
@@ -203,9 +234,10 @@ def _robots(data: object, domain: Domain) -> np.ndarray:
     finite = np.all(np.isfinite(positions), axis=1)
     inside = domain.contains(np.where(finite[:, None], positions, 0.0)[:, :2])
     good = np.array(plain) & finite & (positions[:, 2] > 0) & inside
+    cameras: list[CameraSpec | None] = [None] * len(data)
     for i in np.flatnonzero(~good).tolist():
-        positions[i] = _robot(data[i], i, domain)
-    return positions
+        positions[i], cameras[i] = _robot(data[i], i, domain, default)
+    return positions, cameras
 
 
 def _plain(item: object) -> bool:
@@ -220,8 +252,11 @@ def _plain(item: object) -> bool:
     )
 
 
-def _robot(item: object, i: int, domain: Domain) -> np.ndarray:
-    """One robot's position, checked field by field; raises ConfigError naming the first error."""
+def _robot(
+    item: object, i: int, domain: Domain, default: CameraSpec
+) -> tuple[np.ndarray, CameraSpec | None]:
+    """One robot's position and camera, checked field by field; raises ConfigError naming the
+    first error."""
     t = Table(item, f"robots[{i}]")
     position = check_array(t.raw("position"), t.field("position"), (3,))
     x, y, z = position.tolist()
@@ -232,5 +267,6 @@ def _robot(item: object, i: int, domain: Domain) -> np.ndarray:
         in_hole = isinstance(domain, Polygon) and Polygon(domain.outer).contains(point)
         where = "in a keep-out zone" if in_hole else "outside the domain"
         raise ConfigError(t.field("position"), f"({x:g}, {y:g}) is {where}")
+    camera = _camera(t, default) if any(t.has(k) for k in CAMERA_KEYS) else None
     t.finish()
-    return position
+    return position, camera

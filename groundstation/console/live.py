@@ -94,9 +94,12 @@ class LiveSource:
             health = dict(zip(tick.sysids.tolist(), tick.health.tolist(), strict=True))
         flying = set(sup.flying())
         z = snap.pos_domain[:, 2]
+        cameras = [problem.camera(sup.robot_of.get(int(s))) for s in snap.sysids]
         with np.errstate(invalid="ignore"):
-            prob = np.where(z > 0, problem.sensing.prob(np.where(z > 0, z, 1.0)), 0.0)
-        radius = problem.radius(np.maximum(np.nan_to_num(z), 0.0))
+            prob = np.array(
+                [c.model.prob(zk) if zk > 0 else 0.0 for c, zk in zip(cameras, z, strict=True)]
+            )
+        radius = np.maximum(np.nan_to_num(z), 0.0) * np.array([c.tan_theta for c in cameras])
         margin = svc.safety.d_safe + 0.5 * svc.safety.obstacle_accel * snap.position_age_s**2
         vehicles = []
         for k, sysid in enumerate(snap.sysids.tolist()):

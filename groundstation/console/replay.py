@@ -126,12 +126,13 @@ class ReplaySource:
             x, y, z = (float(row[c]) for c in ("x", "y", "z"))
             health = int(row["health"])
             placed = math.isfinite(z) and z > 0
+            camera = problem.camera(int(row["robot"]))
             vehicles.append({
                 "id": sysid,
                 "robot": int(row["robot"]) if int(row["robot"]) >= 0 else None,
                 "x": json_number(x), "y": json_number(y), "z": json_number(z),
-                "P": json_number(float(problem.sensing.prob(z))) if placed else None,
-                "r": json_number(float(problem.radius(z))) if placed else None,
+                "P": json_number(float(camera.model.prob(z))) if placed else None,
+                "r": json_number(z * camera.tan_theta) if placed else None,
                 "margin": None,
                 "health": Health(health).name.lower() if health >= 0 else "fresh",
                 "role": "controlled" if health >= 0 else "idle",

@@ -1,19 +1,35 @@
 """H(x), Theorem 1's per-robot quantities and the controller of eq. 9, computed exactly.
 
-Method. Inside the domain the joint detection probability is piecewise constant on the cells of
-the arrangement of sensing disks. With Green's theorem, ∬_C φ dA = ∮_∂C Φ dy, where
-Φ(x, y) = ∫_{x_min}^x φ(s, y) ds is known in closed form (see `density`). Summing over cells, each
-piece of a circle contributes (w_inside − w_outside) ∫ Φ dy, and each piece of the domain's right
-edge contributes w_inside ∫ Φ dy (Φ = 0 on the left edge, dy = 0 on the horizontal ones). So H,
-every m_i, m_b,i and c_b,i are one-dimensional integrals of smooth functions over arcs between
-breakpoints (circle-circle and circle-edge crossings), done with Gauss-Legendre quadrature. For a
-smooth density this converges exponentially; a dense grid converges like its cell size.
+Method. Inside the domain D (a rectangle, or a polygon with holes, `domain`) the joint detection
+probability is piecewise constant on the cells of the arrangement of sensing disks. With Green's
+theorem, ∬_C φ dA = ∮_∂C Φ dy for any Φ with ∂Φ/∂x = φ (here Φ(x, y) = ∫_{x_min}^x φ(s, y) ds,
+in closed form, see `density`). Summing over cells, each piece of a circle contributes
+(w_inside − w_outside) ∫ Φ dy, and each piece of D's own boundary (oriented with D on its left:
+outer ring counter-clockwise, holes clockwise) contributes w_inside ∫ Φ dy; horizontal edges have
+dy = 0 and edges on x = x_min have Φ = 0, so a rectangle keeps only its right edge (`flux_mask`).
+So H, every m_i, m_b,i and c_b,i are one-dimensional integrals over pieces of arcs and edges
+between breakpoints: circle-circle and circle-edge crossings, and the kinks of a piecewise
+density (its region edges and vertex levels, `density.Regions.kinks`). Each piece is done with
+Gauss-Legendre quadrature: exponentially convergent for a smooth density, and exact to rounding
+for a region density (a trigonometric polynomial on each piece). An arc piece is kept iff its
+midpoint is in D; one of a circle that reaches no edge of D is all in or all out.
+
+Per-robot cameras (Remark 2). Robot i has its own r_i = z_i tan θ_i and P_i(z_i) (`Camera`).
+Derived again with those: P_N(q) = 1 − ∏_k (1 − P_k 1[q ∈ B_k]), and H = ∬_D P_N φ. Moving p_i
+moves only ∂B_i ∩ D (D is fixed), across which P_N jumps by P_N − P_{N∖i} = P_i W_i, so
+  ∂H/∂p_i = ∫_{∂B_i∩D} P_i W_i φ n ds = (1/r_i) ∫_{∂B_i∩D} (q − p_i) P_i W_i φ ds,
+and z_i changes P_i inside B_i and the radius r_i at rate tan θ_i:
+  ∂H/∂z_i = (dP_i/dz_i) ∬_{B_i∩D} W_{∖i} φ dA + tan θ_i ∫_{∂B_i∩D} P_i W_i φ ds
+          = (dP_i/dz_i) m_i + tan θ_i m_b,i,
+with W_{∖i}(q) = ∏_{k≠i} (1 − P_k 1[q ∈ B_k]). Each robot's P_i, r_i and tan θ_i enter only its
+own terms, which is the paper's Theorem 1 with per-robot values; the tests check it against
+finite differences and an independent quadrature with mixed cameras.
 
 Weights. On an arc of circle j, let W_j = ∏ (1 − P_k) over the other disks k containing it. Then
-  H      = Σ_j P_j ∫_{∂B_j∩D} W_j Φ dy + ∫_{right edge} (1 − ∏_{k covering}(1 − P_k)) Φ dy,
+  H      = Σ_j P_j ∫_{∂B_j∩D} W_j Φ dy + ∫_{∂D} (1 − ∏_{k covering}(1 − P_k)) Φ dy,
   m_b,j  = P_j ∫_{∂B_j∩D} W_j φ ds        (P_N − P_{N∖j} = P_j W_j on ∂B_j),
   m_i    = ∫_{∂B_i∩D} W_i Φ dy − Σ_{j≠i} P_j ∫_{∂B_j∩B_i∩D} W_{j∖i} Φ dy
-           + ∫_{right edge ∩ B_i} W_{∖i} Φ dy,
+           + ∫_{∂D ∩ B_i} W_{∖i} Φ dy,
 where W_{j∖i} leaves out disk i. Only overlapping disks enter (Remark 1), so the cost is linear in
 N at a fixed density of robots.
 
@@ -60,8 +76,21 @@ def _gauss_legendre(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
+class Camera:
+    """One robot's camera: tan θ_i of its half-angle and its detection model g_i, P_i."""
+
+    tan_theta: float
+    model: SensingModel
+
+
+@dataclass(frozen=True)
 class CoverageProblem:
-    """Everything but the robots' states: domain, density, sensing model, θ and the gain K."""
+    """Everything but the robots' states: domain, density, sensing model, θ and the gain K.
+
+    `cameras`: one per robot of the team (robot ids 0 … M−1), for a swarm of different drones
+    (Remark 2); empty, every robot has `sensing` and `tan_theta`. Calls that take `robots` give
+    the robot id of each row of their positions (None: rows 0 … N−1 are robots 0 … N−1).
+    """
 
     domain: Domain
     density: Density
@@ -69,10 +98,48 @@ class CoverageProblem:
     tan_theta: float
     gain: float = 1.0
     quadrature: Quadrature = field(default_factory=Quadrature)
+    cameras: tuple[Camera, ...] = ()
 
-    def radius(self, z: np.ndarray) -> np.ndarray:
-        """Sensing radius r = z·tan θ."""
-        return z * self.tan_theta
+    def _rows(self, robots: np.ndarray | None, n: int) -> np.ndarray:
+        ids = np.arange(n) if robots is None else np.asarray(robots, dtype=np.intp).reshape(-1)
+        if len(ids) != n or (n and not (0 <= ids.min() and ids.max() < len(self.cameras))):
+            raise ValueError(f"robot ids {ids.tolist()} do not match {n} positions of a team of "
+                             f"{len(self.cameras)} cameras")  # fmt: skip
+        return ids
+
+    def camera(self, robot: int | None) -> Camera:
+        """Robot `robot`'s camera; [sensing]'s for a robot without one of its own (or None)."""
+        if self.cameras and robot is not None and 0 <= robot < len(self.cameras):
+            return self.cameras[robot]
+        return Camera(self.tan_theta, self.sensing)
+
+    def tan_thetas(self, n: int, robots: np.ndarray | None = None) -> np.ndarray:
+        """tan θ_i of n robots (N,)."""
+        if not self.cameras:
+            return np.full(n, self.tan_theta)
+        return np.array([self.cameras[i].tan_theta for i in self._rows(robots, n)])
+
+    def radius(self, z: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
+        """Sensing radius r_i = z_i·tan θ_i."""
+        if not self.cameras:
+            return z * self.tan_theta
+        return z * self.tan_thetas(np.size(z), robots).reshape(np.shape(z))
+
+    def detection(
+        self, z: np.ndarray, robots: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """P_i(z_i), 1 − P_i(z_i) and dP_i/dz_i (N,), each robot with its own model."""
+        if not self.cameras:
+            s = self.sensing
+            return s.prob(z), s.miss(z), s.prob_dz(z)
+        ids = self._rows(robots, len(z))
+        out = np.empty((3, len(z)))
+        models = [self.cameras[i].model for i in ids]
+        for model in dict.fromkeys(models):
+            rows = np.array([m is model for m in models])
+            zr = z[rows]
+            out[:, rows] = model.prob(zr), model.miss(zr), model.prob_dz(zr)
+        return out[0], out[1], out[2]
 
 
 @dataclass(frozen=True)
@@ -144,10 +211,13 @@ def _kinks(problem: CoverageProblem) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return (np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)) if kinks is None else kinks
 
 
-def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
+def evaluate(
+    problem: CoverageProblem, positions: np.ndarray, robots: np.ndarray | None = None
+) -> CoverageState:
     """Evaluate H and every robot's Theorem 1 quantities and eq. 9 input.
 
-    positions: (N, 3) [x, y, z] in domain units, z > 0.
+    positions: (N, 3) [x, y, z] in domain units, z > 0; robots (N,): whose camera each row has
+    (see `CoverageProblem`; None: rows 0 … N−1).
     """
     pos = np.asarray(positions, dtype=float).reshape(-1, 3)
     n = len(pos)
@@ -157,9 +227,9 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
         raise ValueError("positions must be finite")
     domain, density, quad = problem.domain, problem.density, problem.quadrature
     p, z = pos[:, :2], pos[:, 2]
-    r = problem.radius(z)
-    prob = problem.sensing.prob(z)
-    miss = problem.sensing.miss(z)
+    tan = problem.tan_thetas(n, robots)
+    r = z * tan
+    prob, miss, prob_dz = problem.detection(z, robots)
     nodes, weights = _gauss_legendre(quad.nodes)
     piece = quad.piece_per_scale * density.length_scale
     tol = 1e-12 * domain.size
@@ -259,7 +329,7 @@ def evaluate(problem: CoverageProblem, positions: np.ndarray) -> CoverageState:
     gradient = np.column_stack(
         [
             first_moment / np.where(r > 0, r, 1.0)[:, None],
-            problem.sensing.prob_dz(z) * mass + problem.tan_theta * boundary_mass,
+            prob_dz * mass + tan * boundary_mass,
         ]
     )
     informed = mass > 1e-12 * H_max
@@ -397,6 +467,8 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray
     return np.hypot(q[..., 0], q[..., 1])
 
 
-def coverage_value(problem: CoverageProblem, positions: np.ndarray) -> float:
+def coverage_value(
+    problem: CoverageProblem, positions: np.ndarray, robots: np.ndarray | None = None
+) -> float:
     """H(x) alone."""
-    return evaluate(problem, positions).H
+    return evaluate(problem, positions, robots).H

@@ -61,13 +61,14 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
     t = np.array([float(x) for x in times])
     H = np.array([float(r["H"]) for r in metrics])
     problem = scenario.problem
-    H_max = evaluate(problem, pos[-1]).H_max
+    H_max = evaluate(problem, pos[-1], np.array(flown)).H_max
     extent, image = density_image(problem.domain, problem.density)
     coverage_png = run_dir / "coverage.png"
     metrics_png = run_dir / "metrics.png"
     save_coverage_png(
         coverage_png, extent=extent, density=image, positions=pos,
-        tan_theta=problem.tan_theta, t=t, H=H, H_max=H_max, rings=problem.domain.rings,
+        tan_theta=problem.tan_thetas(len(flown), np.array(flown)), t=t, H=H, H_max=H_max,
+        rings=problem.domain.rings,
     )  # fmt: skip
     barrier = np.array([float(r["min_barrier"]) for r in metrics])
     panels = [

@@ -166,8 +166,10 @@ class ControlLoop:
         descend: np.ndarray | None = None,
         z_land: float = 0.0,
         others: FleetSnapshot | None = None,
+        robots: np.ndarray | None = None,
     ) -> TickResult:
-        """Setpoints for every vehicle of ``snap``.
+        """Setpoints for every vehicle of ``snap``; robots (N,): each one's robot id, for its
+        camera (None: rows 0 … N−1 are robots 0 … N−1).
 
         targets (N, 3): start positions, for STAGE; descend (N,) bool: vehicles sinking to z_land;
         others: the known vehicles that do not take our setpoints (obstacles when airborne).
@@ -189,7 +191,8 @@ class ControlLoop:
         H = np.nan
         u_nom = np.zeros_like(pos)
         if len(pos):
-            state = evaluate(self.problem, pos_eval)
+            ids = None if robots is None else np.asarray(robots)[inside]
+            state = evaluate(self.problem, pos_eval, ids)
             H = state.H
             if mode is Mode.COVER:
                 u_nom = state.u_nominal.copy()
@@ -206,7 +209,7 @@ class ControlLoop:
         min_h = np.inf
         obstacles = self.obstacles(snap, health, others)
         if len(pos):
-            radii = self.problem.radius(pos_eval[:, 2])
+            radii = self.problem.radius(pos_eval[:, 2], ids)
             clearance = self.clearance(snap)
             if clearance is not None:
                 clearance = clearance[inside]

@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
 from groundstation.live.loop import ControlLoop, TickResult
@@ -149,7 +151,8 @@ class MissionService(LiveAdapter):
         mode = sup.mode()
         targets = sup.targets(snap.sysids) if mode is Mode.STAGE else None
         descend = sup.descend_mask(snap.sysids)
-        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others)
+        robots = np.array([sup.robot_of[int(s)] for s in snap.sysids], dtype=np.intp)
+        tick = self.loop.tick(snap, mode, targets, descend, sup.z_land, others, robots)
         boot_ms = int(now * 1000) & 0xFFFFFFFF
         for sysid, vel in zip(tick.sysids, tick.vel_ned, strict=True):
             self.send(int(sysid), velocity_setpoint(int(sysid), vel, boot_ms))

@@ -1,0 +1,88 @@
+"""The live service flies a polygon search area with a keep-out zone and mixed cameras against
+the emulator (scenarios/hillside-search.toml), checked on the emulator's ground truth."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+from flights import fly
+
+from groundstation.config.live import load_live
+from groundstation.coverage.domain import Polygon
+from groundstation.coverage.engine import evaluate
+from groundstation.live.figures import plot_run
+from groundstation.live.supervisor import SwarmPhase
+from groundstation.offline.simulate import FilteredVelocity, simulate
+from groundstation.safety import SafetyFilter
+from groundstation.vehicles.frames import MissionFrame
+
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
+log = logging.getLogger(__name__)
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "hillside-search.toml"
+
+
+def edge_distance(domain: Polygon, xy: np.ndarray) -> np.ndarray:
+    a, b = domain.segments()
+    d = b - a
+    f = xy[:, None, :] - a[None]
+    t = np.clip(np.einsum("nek,ek->ne", f, d) / np.sum(d * d, axis=1), 0.0, 1.0)
+    return np.min(np.linalg.norm(f - t[..., None] * d, axis=-1), axis=1)
+
+
+def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(tmp_path) -> None:
+    scenario, mission, safety = load_live(SCENARIO)
+    domain = scenario.problem.domain
+    frame = MissionFrame(*mission.origin, mission.scale)
+    samples: list[np.ndarray] = []
+
+    async def watch(swarm, service) -> None:
+        while service.supervisor.phase is not SwarmPhase.DONE:
+            truths = [swarm.truth(i) for i in range(swarm.count)]
+            up = [t for t in truths if t.flying]
+            if up:
+                enu = frame.enu_from_geodetic(np.array([t.lat_deg for t in up]),
+                                              np.array([t.lon_deg for t in up]),
+                                              np.zeros(len(up)))  # fmt: skip
+                samples.append(frame.domain_from_enu(enu)[:, :2])
+            await asyncio.sleep(0.01)
+
+    # A 2.5 m fence, wider than the file's 1 m, so that the swarm presses on it.
+    fence_m = 2.5
+    safety = dataclasses.replace(safety, fence_margin=fence_m / mission.scale)
+    changes = {"fence_margin": safety.fence_margin}
+    flight = asyncio.run(fly(tmp_path, scenario_path=SCENARIO, during=watch,
+                             safety_changes=changes))  # fmt: skip
+    assert flight.service.supervisor.phase is SwarmPhase.DONE
+    xy = np.concatenate(samples)
+    inside = domain.contains(xy)
+    closest = float(edge_distance(domain, xy).min()) * mission.scale
+    log.info("%d truth samples; closest to an edge or the pond %.2f m (fence %.1f m); closest "
+             "pair %.2f m", len(xy), closest, safety.fence_margin * mission.scale,
+             flight.min_distance_m)  # fmt: skip
+    assert inside.all(), xy[~inside]
+    # The barrier acts on reported positions; the vehicles' tracking lag may take them a little
+    # past the fence, never near the edge itself.
+    assert 0.5 * fence_m <= closest <= 1.2 * fence_m
+    assert flight.min_distance_m >= safety.d_safe * mission.scale
+    # The live H against the offline optimum from the same start (mixed cameras and all).
+    dt = 0.05
+    flt = SafetyFilter(safety, domain, period_s=dt)
+    problem = scenario.problem
+
+    def velocity(x: np.ndarray, u: np.ndarray) -> FilteredVelocity:
+        return FilteredVelocity(flt.filter(x, u, problem.radius(x[:, 2])).u_safe)
+
+    offline = simulate(problem, scenario.positions, duration=90.0, dt=dt, velocity_filter=velocity)
+    with (tmp_path / "run" / "metrics.csv").open() as f:
+        H_live = [float(r["H"]) for r in csv.DictReader(f) if r["mode"] == "cover"][-1]
+    log.info("H live %.6f, offline %.6f", H_live, offline.H[-1])
+    assert abs(H_live - offline.H[-1]) <= 0.03 * offline.H[-1]
+    coverage_png, _ = plot_run(tmp_path / "run")
+    assert coverage_png.stat().st_size > 10_000
+    assert evaluate(problem, offline.positions[-1]).H == pytest.approx(offline.H[-1])
