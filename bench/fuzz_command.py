@@ -10,8 +10,9 @@ function Zenoh's callback hands every query to (on the event loop), with a stand
 
 Each sits beside a reference twin that gets only what a correct parse yields, straight into its
 core (`MissionService.operator(text)`, `AgentCoordinator.command`), computed here independently:
-a payload is empty, or a JSON object whose only key `sysid` is null or an integer 1..65535;
-anything else must get exactly one error reply and change nothing. "moved" counts inputs after
+a payload is empty, or a JSON object whose only key `sysid` is null or an integer 1..65535
+(`density`: exactly {"file": NAME}, NAME a non-empty string); anything else must get exactly
+one error reply and change nothing. "moved" counts inputs after
 which the two disagree (replies, or the supervisor's or coordinator's state). Operator lines
 (the console's and the control socket's text) go through `MissionService.operator` too, where
 only a crash counts.
@@ -60,7 +61,9 @@ _BODIES = (b"", b" ", b"\n\t", b"{}", b"null", b"[]", b"[1]", b'"3"', b"3", b"tr
            b'{"sysid": 3, "x": 1}', b'{"Sysid": 3}', b'{"sysid": 3, "sysid": 4}',
            b'{"sysid": 99999999999999999999999}', b'{"sysid": ' + b"9" * 5000 + b"}",
            b"[" * 100_000, b'{"a":' * 50_000, b"\xff\xfe{", b'{"sysid": 3}\x00',
-           b'\xef\xbb\xbf{"sysid": 3}')  # fmt: skip
+           b'\xef\xbb\xbf{"sysid": 3}', b'{"file": ""}', b'{"file": 3}', b'{"file": " "}',
+           b'{"file": "a.toml", "sysid": 3}', b'{"file": null}', b'{"file": "a.toml"}',
+           b'{"file": "' + b"x" * 5000 + b'"}')  # fmt: skip
 
 
 class _Payload:
@@ -109,6 +112,29 @@ class _Publisher:
 class FakeSession:
     def declare_publisher(self, _key: str) -> _Publisher:
         return _Publisher()
+
+
+def expected_file(payload: bytes | None) -> str:
+    """What a correct parse makes of a `density` payload: the file name, or "invalid"."""
+    try:
+        body = json.loads((payload or b"").strip() or b"{}")
+    except (ValueError, RecursionError):
+        return "invalid"
+    if not isinstance(body, dict) or set(body) != {"file"}:
+        return "invalid"
+    name = body["file"]
+    if type(name) is not str or not name.strip() or len(name) > 4096:
+        return "invalid"
+    return name.strip()
+
+
+def expected(key: str, payload: bytes | None) -> int | str | None:
+    """A correct parse of a query: a system id, None (everyone), "invalid", or for `density`
+    ("file", NAME)."""
+    if keys.verb_of_command_key(key) == "density":
+        name = expected_file(payload)
+        return name if name == "invalid" else ("file", name)
+    return expected_target(payload)
 
 
 def expected_target(payload: bytes | None) -> int | str | None:
@@ -198,6 +224,9 @@ def draw(rng: np.random.Generator) -> tuple[str, bytes | None, str]:
     """(key, payload, kind) of one query."""
     r = rng.random()
     verb = str(rng.choice(keys.COMMANDS))
+    if r < 0.15 and verb == "density":  # valid: a file that is not there (refused, answered)
+        name = str(rng.choice(["none.toml", "clue.geojson", "x.npy", "a b.kml"]))
+        return keys.command_key(MISSION, verb), json.dumps({"file": name}).encode(), "valid"
     if r < 0.15:  # valid
         target = rng.choice([None, *SYSIDS, 77, 65535])
         payload = None if target is None and rng.random() < 0.5 else json.dumps(
@@ -239,14 +268,18 @@ def _check_service(twins: Twins, key: str, payload: bytes | None) -> str | None:
     query = FakeQuery(key, payload)
     twins.bridge._on_query(query)
     verb = keys.verb_of_command_key(key)
-    target = expected_target(payload)
+    target = expected(key, payload)
     if verb is None:
         want_replies, want_errors = 0, 0
-    elif target == "invalid" or (target is not None and verb != "land"):
+    elif target == "invalid" or (isinstance(target, int) and verb != "land"):
         want_replies, want_errors = 0, 1
     else:
         want_replies, want_errors = 1, 0
-        answer = reference.operator(verb if target is None else f"land {target}")
+        if isinstance(target, tuple):
+            line = f"density {target[1]}"
+        else:
+            line = verb if target is None else f"land {target}"
+        answer = reference.operator(line)
         got = json.loads(query.replies[0])["answer"] if query.replies else None
         if got != answer:
             return f"service answered {got!r}, the reference {answer!r}"
@@ -262,16 +295,19 @@ def _check_agent(twins: Twins, key: str, payload: bytes | None) -> str | None:
     query = FakeQuery(key, payload)
     fuzzed._on_query(query)
     verb = keys.verb_of_command_key(key)
-    target = expected_target(payload)
+    target = expected(key, payload)
     if target == "invalid":
         want = (0, 1)
-    elif verb is None or (target is not None and target != AGENT_SYSID):
+    elif verb is None or (isinstance(target, int) and target != AGENT_SYSID):
         want = (0, 0)
     else:
         want = (1, 0)
         now = twins.clock.now()
-        answer = reference.coordinator.command(verb, now, reference.sender,
-                                               only_this=target is not None)  # fmt: skip
+        if isinstance(target, tuple):
+            answer = reference._change_density(target[1])
+        else:
+            answer = reference.coordinator.command(verb, now, reference.sender,
+                                                   only_this=target is not None)  # fmt: skip
         reference.flush_commands(now)
         reference.drain_events(now)
         got = json.loads(query.replies[0])["answer"] if query.replies else None
@@ -300,8 +336,8 @@ async def _run(n: int, seed: int) -> dict:
         key, payload, kind = draw(rng)
         kinds[kind] += 1
         outcome[
-            str(expected_target(payload))
-            if expected_target(payload) == "invalid"
+            "invalid"
+            if expected(key, payload) == "invalid"
             else ("no_verb" if keys.verb_of_command_key(key) is None else "command")
         ] += 1
         for check in (_check_service, _check_agent):

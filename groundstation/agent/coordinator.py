@@ -335,6 +335,12 @@ class AgentCoordinator(StartPause):
             return f"ok: {self.describe()}"
         return f"error: unknown command {verb!r}"
 
+    def density_changed(self, text: str) -> None:
+        """The density was replaced: settle again (Proposition 1 holds again from now)."""
+        self.events.notice(text)
+        self.settled_since, self.settled = None, False
+        self.converged_at = None
+
     def end(self, now: float, sender: CommandSender | None, how: str) -> None:
         """The swarm's mission ends here: land (managed descent) or RTL; raises ENDING."""
         if self.ending is not None:

@@ -29,6 +29,7 @@ Fault injection for tests (`AgentOptions.faults`): received states pass a seeded
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import math
 import secrets
@@ -42,9 +43,11 @@ import numpy as np
 from groundstation.agent.controller import AgentController, AgentStep
 from groundstation.agent.coordinator import AgentCoordinator
 from groundstation.agent.neighbours import NeighbourTable
+from groundstation.config.density_file import load_density
 from groundstation.config.keyspace import cell_size_m, mission_name
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
+from groundstation.coverage.engine import evaluate
 from groundstation.safety import SafetyConfig
 from groundstation.vehicles.adapter import LiveAdapter, TickStats, velocity_setpoint
 from groundstation.vehicles.control import Health, clearance_m
@@ -56,11 +59,12 @@ from protocols.bus import keys
 from protocols.bus.cells import CellSubscriptions
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Phase, StampClock, VehicleState
-from protocols.bus.query import target_sysid
+from protocols.bus.query import command_file, target_sysid
 from protocols.bus.session import open_session
 from protocols.link_faults import Direction, LinkFaults, LinkShaper
 from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.link import Endpoint
+from protocols.tables import ConfigError
 
 STATUS_PERIOD_S = 1.0
 
@@ -156,6 +160,8 @@ class Agent(LiveAdapter):
             max_error_m=cfg.max_position_error_m,
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
+        self.h_max = evaluate(self.scenario.problem, np.zeros((0, 3))).H_max
+        self.density_version = 0  # how many times the operator replaced the density
 
     async def _open(self) -> list[asyncio.Task]:
         loop = self._loop
@@ -265,8 +271,8 @@ class Agent(LiveAdapter):
                           pos[None], step.u_domain[None], step.vel_ned[None])  # fmt: skip
         min_h = step.min_distance**2 - self.safety.d_safe**2
         rec.metrics_row(now, step.H_local, min_h, len(step.coverage) + 1, math.nan,
-                        self.stats.compute_ms[-1], mode,
-                        self.coordinator.phase.name.lower())  # fmt: skip
+                        self.stats.compute_ms[-1], mode, self.coordinator.phase.name.lower(),
+                        self.h_max, self.density_version)  # fmt: skip
 
     # -- bus side -------------------------------------------------------------------------------
     def clearance(self, snap: FleetSnapshot) -> float:
@@ -338,18 +344,43 @@ class Agent(LiveAdapter):
         with query:
             verb = keys.verb_of_command_key(str(query.key_expr))
             try:
-                target = target_sysid(query.payload)
+                name = command_file(query.payload) if verb == "density" else None
+                target = None if verb == "density" else target_sysid(query.payload)
             except ValueError as err:
                 query.reply_err(json.dumps({"sysid": self.sysid, "error": str(err)}))
                 return
             if verb is None or (target is not None and target != self.sysid):
                 return
             now = self.clock.now()
-            answer = self.coordinator.command(verb, now, self.sender, only_this=target is not None)
+            if name is not None:
+                answer = self._change_density(name)
+            else:
+                answer = self.coordinator.command(verb, now, self.sender,
+                                                  only_this=target is not None)  # fmt: skip
             self.flush_commands(now)
             self.drain_events(now)
             reply = {"sysid": self.sysid, "robot": self.robot, "answer": answer}
             query.reply(query.key_expr, json.dumps(reply))
+
+    def _change_density(self, name: str) -> str:
+        """`density FILE` from the bus: this agent loads FILE itself (`config.density_file`)."""
+        if self.coordinator.ending is not None:
+            return "error: density refused: the mission is ending"
+        try:
+            density = load_density(Path(name).expanduser(), self.scenario)
+        except ConfigError as err:
+            self.coordinator.events.notice(f"density {name} refused: {err}")
+            return f"error: density {name} refused, the mission goes on unchanged: {err}"
+        old = self.h_max
+        problem = dataclasses.replace(self.scenario.problem, density=density)
+        self.scenario = dataclasses.replace(self.scenario, problem=problem)
+        self.controller.problem = problem
+        self.h_max = evaluate(problem, np.zeros((0, 3))).H_max
+        self.density_version += 1
+        self.coordinator.density_changed(f"density: {name} replaces the density (version "
+                                         f"{self.density_version}): H_max {old:.6f} -> "
+                                         f"{self.h_max:.6f}")  # fmt: skip
+        return f"ok: density {name}: H_max {old:.6f} -> {self.h_max:.6f}"
 
     async def _statuses(self) -> None:
         k = 0

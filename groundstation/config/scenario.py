@@ -75,7 +75,7 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     raw_mission = data.get("mission")
     mission_table = Table(raw_mission, "mission") if isinstance(raw_mission, dict) else None
     domain, origin = parse_domain(root.table("domain", required=True), path.parent, mission_table)
-    density = _density(
+    density = density_from_table(
         root.table("density", required=True), domain, path.parent, origin, mission_table
     )
     sensing_table = root.table("sensing", required=True)
@@ -122,9 +122,11 @@ def parse_scenario(data: dict, path: Path) -> Scenario:
     )
 
 
-def _density(
-    t: Table, domain: Domain, base: Path, origin: GeoOrigin | None, mission: Table | None
+def density_from_table(
+    t: Table, domain: Domain, base: Path, origin: GeoOrigin | None, mission: Table | None = None
 ) -> Density:
+    """A [density] table over `domain`; its files are found in `base`, geo ones projected
+    through `origin` (None: the table's own origin and scale, or `mission`'s)."""
     kind = t.string("kind", choices=DENSITY_KINDS)
     if kind == "polygons":
         return parse_regions(t, domain, base, origin, mission)

@@ -12,7 +12,7 @@ OUTBOX_FRAMES = 8
 BURST = 20
 RATE_PER_S = 5.0
 MAX_MESSAGE_BYTES = 2048
-VERBS = ("start", "pause", "resume", "land", "rtl", "status")
+VERBS = ("start", "pause", "resume", "land", "rtl", "status", "density")  # density FILE
 REPLAY_ACTIONS = ("play", "pause", "seek", "speed")
 
 

@@ -32,7 +32,7 @@ from groundstation.vehicles.lifecycle import Phase as LifePhase
 from protocols.bus import keys
 from protocols.bus.config import BusConfig
 from protocols.bus.payload import Flag, Phase, StampClock, VehicleState
-from protocols.bus.query import target_sysid
+from protocols.bus.query import command_file, target_sysid
 from protocols.bus.session import open_session
 
 _SWARM_PHASE = {
@@ -155,14 +155,17 @@ class ServiceBridge:
             if verb is None:
                 return
             try:
-                sysid = target_sysid(query.payload)
+                if verb == "density":
+                    text, sysid = f"density {command_file(query.payload)}", None
+                else:
+                    sysid = target_sysid(query.payload)
+                    text = verb if sysid is None else f"land {sysid}"
             except ValueError as err:
                 query.reply_err(json.dumps({"service": True, "error": str(err)}))
                 return
             if sysid is not None and verb != "land":
                 query.reply_err(json.dumps({"service": True, "error": f"{verb} takes no sysid"}))
                 return
-            text = verb if sysid is None else f"land {sysid}"
             self.commands += 1
             answer = self.service.operator(text)
             query.reply(query.key_expr, json.dumps({"service": True, "answer": answer}))

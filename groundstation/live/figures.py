@@ -8,10 +8,12 @@ used); ticks where a robot was lost keep its last known position.
 from __future__ import annotations
 
 import csv
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
+from groundstation.config.density_file import load_density
 from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
 from groundstation.offline.figures import Panel, density_image, save_coverage_png, save_metrics_png
@@ -35,6 +37,18 @@ def _fill(track: np.ndarray) -> np.ndarray:
         if np.isnan(out[k, 0]):
             out[k] = out[k + 1]
     return out
+
+
+def _latest_density(run_dir: Path, scenario, version: int):
+    """The problem with the density the operator gave last (its copy `density-N.*` in the run
+    folder); None if that copy does not load (e.g. a .toml naming files beside its original)."""
+    for copy in sorted(run_dir.glob(f"density-{version}.*")):
+        try:
+            density = load_density(copy, scenario)
+        except ConfigError:
+            return None
+        return dataclasses.replace(scenario.problem, density=density)
+    return None
 
 
 def plot_run(run_dir: Path) -> tuple[Path, Path]:
@@ -62,12 +76,19 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
     H = np.array([float(r["H"]) for r in metrics])
     problem = scenario.problem
     H_max = evaluate(problem, pos[-1], np.array(flown)).H_max
+    # The operator may have replaced the density in flight (`density FILE`): each row has its
+    # H_max and the density's version, and the run folder a copy of each file.
+    versions = np.array([int(r.get("density") or 0) for r in metrics])
+    marks = [float(t[k]) for k in np.flatnonzero(np.diff(versions)) + 1]
+    h_max_t = np.array([float(r.get("H_max") or H_max) for r in metrics])
+    if versions[-1] > 0:
+        problem = _latest_density(run_dir, scenario, int(versions[-1])) or problem
     extent, image = density_image(problem.domain, problem.density)
     coverage_png = run_dir / "coverage.png"
     metrics_png = run_dir / "metrics.png"
     save_coverage_png(
         coverage_png, extent=extent, density=image, positions=pos,
-        tan_theta=problem.tan_thetas(len(flown), np.array(flown)), t=t, H=H, H_max=H_max,
+        tan_theta=problem.tan_thetas(len(flown), np.array(flown)), t=t, H=H, H_max=h_max_t[-1],
         rings=problem.domain.rings,
     )  # fmt: skip
     barrier = np.array([float(r["min_barrier"]) for r in metrics])
@@ -77,7 +98,7 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
         Panel("active vehicles", np.array([float(r["active"]) for r in metrics])),
         Panel("loop latency ms", latency),
     ]
-    save_metrics_png(metrics_png, t=t, H=H, H_max=H_max, panels=panels)
+    save_metrics_png(metrics_png, t=t, H=H, H_max=h_max_t, panels=panels, marks=marks)
     return coverage_png, metrics_png
 
 

@@ -9,7 +9,9 @@ operator socket.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
+import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -17,8 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.config.density_file import load_density
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
+from groundstation.coverage.engine import evaluate
 from groundstation.live.loop import ControlLoop, TickResult
 from groundstation.live.supervisor import FINISHED, Supervisor
 from groundstation.safety import SafetyConfig
@@ -27,6 +31,7 @@ from groundstation.vehicles.control import Health, Mode
 from groundstation.vehicles.events import EventQueue
 from groundstation.vehicles.fleet import VehicleState
 from protocols.mavlink.link import Endpoint
+from protocols.tables import ConfigError
 
 _HEALTH_WORDS = {Health.FRESH: "fresh again", Health.STALE: "stale (held at zero velocity)",
                  Health.LOST: "lost (out of the computation)",
@@ -91,6 +96,8 @@ class MissionService(LiveAdapter):
 
     def _begin(self, now: float) -> None:
         self.supervisor = Supervisor(self.config, self.scenario.positions, now, self.safety)
+        self.h_max = evaluate(self.scenario.problem, np.zeros((0, 3))).H_max
+        self.density_version = 0  # how many times the operator replaced the density
         self.loop = ControlLoop(
             self.scenario.problem,
             self.safety,
@@ -134,10 +141,41 @@ class MissionService(LiveAdapter):
     def operator(self, text: str) -> str:
         """Apply an operator command now (what the control socket and stdin call)."""
         now = self.clock.now()
-        answer = self.supervisor.command(text, now, self.sender)
+        words = text.strip().split(maxsplit=1)
+        if words and words[0].lower() == "density":
+            answer = self._change_density(words[1].strip() if len(words) > 1 else "", now)
+        else:
+            answer = self.supervisor.command(text, now, self.sender)
         self.flush_commands(now)
         self.drain_events(now)
         return answer
+
+    def _change_density(self, name: str, now: float) -> str:
+        """`density FILE`: load it (`config.density_file`) and fly it from the next tick; a
+        file that does not load is refused and nothing changes."""
+        if not name:
+            return "error: density takes a file: density FILE"
+        refusal = self.supervisor.density_refusal()
+        if refusal is not None:
+            return f"error: density refused: {refusal}"
+        try:
+            density = load_density(Path(name).expanduser(), self.scenario)
+        except ConfigError as err:
+            self.event(now, f"density {name} refused: {err}")
+            return f"error: density {name} refused, the mission goes on unchanged: {err}"
+        old = self.h_max
+        problem = dataclasses.replace(self.scenario.problem, density=density)
+        self.scenario = dataclasses.replace(self.scenario, problem=problem)
+        self.loop.problem = problem
+        self.h_max = evaluate(problem, np.zeros((0, 3))).H_max
+        self.density_version += 1
+        if self.recorder is not None:  # for the figures: the run folder holds every density flown
+            copy = self.out_dir / f"density-{self.density_version}{Path(name).suffix}"
+            shutil.copyfile(Path(name).expanduser(), copy)
+        self.supervisor.density_changed(f"density: {name} replaces the density (version "
+                                        f"{self.density_version}): H_max {old:.6f} -> "
+                                        f"{self.h_max:.6f}")  # fmt: skip
+        return f"ok: density {name}: H_max {old:.6f} -> {self.h_max:.6f}"
 
     # -- the control tick -----------------------------------------------------------------------
     def _tick(self, now: float) -> None:
@@ -199,7 +237,7 @@ class MissionService(LiveAdapter):
         self.record_states(now, sup.lifecycles, sup.robot_of, health)
         rec.metrics_row(
             now, tick.H, tick.min_barrier, tick.active, latency_ms, compute_ms,
-            mode.value, sup.phase.value,
+            mode.value, sup.phase.value, self.h_max, self.density_version,
         )  # fmt: skip
 
     # -- display --------------------------------------------------------------------------------

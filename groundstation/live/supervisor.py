@@ -465,6 +465,20 @@ class Supervisor(StartPause):
             return f"ok: landing {args[0]}"
         return "error: commands are start, pause, resume, land, land N, rtl, status"
 
+    def density_refusal(self) -> str | None:
+        """Why the density cannot change now (None: it can)."""
+        if self.phase in FINISHED or self.phase is SwarmPhase.ENDING:
+            return f"the mission is {self.phase.value}"
+        return None
+
+    def density_changed(self, text: str) -> None:
+        """The density was replaced: H and its plateau start afresh (Proposition 1 holds again
+        from now), and a converged team covers again."""
+        self.events.notice(text)
+        self._converged_since = None
+        self._plateau.reset()
+        self.converged_at = None
+
     def status(self) -> str:
         parts = [f"{s}:{life.describe()}" for s, life in sorted(self.lifecycles.items())]
         paused = " (paused)" if self.paused else ""

@@ -183,18 +183,30 @@ def save_metrics_png(
     *,
     t: np.ndarray,
     H: np.ndarray,
-    H_max: float,
+    H_max: float | np.ndarray,
     panels: Sequence[Panel] = (),
+    marks: Sequence[float] = (),
 ) -> None:
-    """H(t) against H_max (the paper's Fig. 3a), then each extra panel below, same time axis."""
+    """H(t) against H_max (the paper's Fig. 3a), then each extra panel below, same time axis.
+
+    H_max: one value, or one per sample (T,) when the density changed in flight; marks: the
+    times it changed, drawn as vertical lines on every panel."""
     rows = 1 + len(panels)
     fig = Figure(figsize=(8.0, 3.0 + 2.3 * len(panels)), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     ax = axes[0]
     ax.plot(t, H, color="black", lw=2, label="H(t)")
-    ax.axhline(H_max, color="0.4", ls="--", lw=1.2, label="H_max = ∫_D φ")
-    ax.set(ylim=(0.0, 1.08 * H_max), ylabel="coverage H", title="Coverage performance (eq. 1)")
+    h_max_t = np.broadcast_to(np.asarray(H_max, dtype=float), np.shape(t))
+    ax.plot(t, h_max_t, color="0.4", ls="--", lw=1.2, drawstyle="steps-post",
+            label="H_max = ∫_D φ")  # fmt: skip
+    H_max = float(h_max_t[-1])
+    for k, mark in enumerate(marks):
+        for a in axes:
+            a.axvline(mark, color="#d62728", lw=1.2, ls=":",
+                      label="density changed" if (k == 0 and a is ax) else None)  # fmt: skip
+    ax.set(ylim=(0.0, 1.08 * float(np.nanmax(h_max_t))), ylabel="coverage H",
+           title="Coverage performance (eq. 1)")  # fmt: skip
     ax.annotate(
         f"H = {H[-1]:.4f} ({100 * H[-1] / H_max:.1f} %)",
         (t[-1], H[-1]),

@@ -30,7 +30,9 @@ STATES_COLUMNS = ("t", "sysid", "robot", "phase", "mode", "armed", "health", "x"
                   "rel_alt_m", "link_age_s", "battery_pct", "signing")  # fmt: skip
 SETPOINT_COLUMNS = ("t", "sysid", "robot", "health", "x", "y", "z", "ux", "uy", "uz",
                     "vn", "ve", "vd")  # fmt: skip
-METRICS_COLUMNS = ("t", "H", "min_barrier", "active", "latency_ms", "compute_ms", "mode", "phase")
+# H_max = ∫_D φ and the density's version (0 as loaded, +1 at each operator `density FILE`).
+METRICS_COLUMNS = ("t", "H", "min_barrier", "active", "latency_ms", "compute_ms", "mode", "phase",
+                   "H_max", "density")  # fmt: skip
 _STAMP = struct.Struct(">Q")
 
 
@@ -101,7 +103,8 @@ class LiveRecorder(RunFolder):
         compute_ms: float,
         mode: str,
         phase: str,
+        H_max: float,
+        density: int,
     ) -> None:
-        self.metrics.writerow(
-            (_f(t), _f(H), _f(min_barrier), active, _f(latency_ms), _f(compute_ms), mode, phase)
-        )
+        self.metrics.writerow((_f(t), _f(H), _f(min_barrier), active, _f(latency_ms),
+                               _f(compute_ms), mode, phase, _f(H_max), density))  # fmt: skip

@@ -23,7 +23,7 @@ import math
 import re
 
 PREFIX = "swarm"
-COMMANDS = ("start", "pause", "resume", "land", "rtl", "status")
+COMMANDS = ("start", "pause", "resume", "land", "rtl", "status", "density")
 _MISSION_RE = re.compile(r"^[A-Za-z0-9_\-]+$")
 Cell = tuple[int, int]
 

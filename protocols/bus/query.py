@@ -97,6 +97,24 @@ def send_command(
         session.close()
 
 
+MAX_FILE_NAME = 4096
+
+
+def command_file(payload) -> str:
+    """The NAME of a `density` command's payload, exactly {"file": NAME} with NAME a non-empty
+    string of at most MAX_FILE_NAME characters (stripped); ValueError otherwise. The density
+    goes to every receiver: it takes no sysid."""
+    data = payload.to_bytes() if payload is not None else b""
+    try:
+        body = json.loads(data) if data.strip() else {}
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        raise ValueError("the payload is not JSON") from None
+    name = body.get("file") if isinstance(body, dict) and set(body) == {"file"} else None
+    if not isinstance(name, str) or not name.strip() or len(name) > MAX_FILE_NAME:
+        raise ValueError('density needs the payload {"file": NAME}, a file name and nothing else')
+    return name.strip()
+
+
 def target_sysid(payload) -> int | None:
     """The N of a command's {"sysid": N} payload; None without one; ValueError if malformed.
 

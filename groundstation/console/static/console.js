@@ -247,7 +247,15 @@ function showAnswer(text, error) {
   a.textContent = text;
   a.className = error ? "error" : "";
 }
-for (const b of document.querySelectorAll("#commands button")) b.addEventListener("click", onCommand);
+for (const b of document.querySelectorAll("#commands button[data-command]")) b.addEventListener("click", onCommand);
+$("density-form").addEventListener("submit", (event) => {
+  event.preventDefault();
+  const file = $("density-file").value.trim();
+  if (!file) return;
+  const command = `density ${file}`;
+  send({ type: "command", command });
+  showAnswer(`${command}: sent…`, false);
+});
 
 // -- replay controls ------------------------------------------------------------------------------
 $("play").addEventListener("click", () => {
@@ -273,7 +281,7 @@ function onScene(scene) {
     access.textContent = scene.token_refused ? "access token refused: read-only" : "read-only";
     access.className = "badge " + (scene.token_refused ? "bad" : "warn");
   }
-  for (const b of document.querySelectorAll("#commands button")) b.disabled = !(scene.kind === "live" && scene.operator);
+  for (const b of document.querySelectorAll("#commands button, #density-file")) b.disabled = !(scene.kind === "live" && scene.operator);
   $("commands").hidden = scene.kind !== "live";
   $("replay").hidden = scene.kind !== "replay";
   drawScene(scene);
