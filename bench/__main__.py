@@ -12,6 +12,7 @@ import time
 
 BENCHMARKS = (
     "coverage_bench",
+    "polygon_bench",
     "safety_bench",
     "sim_vehicle_bench",
     "live_ingest",

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import ndtr
 
-from groundstation.coverage.domain import Domain, Polygon, Rect, ring_segments
+from groundstation.coverage.domain import Domain, Polygon, Rect, Slabs, ring_segments
 
 _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
@@ -50,6 +50,7 @@ class GaussianMixture:
     # Per component: N(q) = N(y; μy, Σyy) · N(x; μx + b (y - μy), s²) with b = Σxy/Σyy and
     # s² = Σxx - Σxy²/Σyy; this factorisation gives Φ in closed form with the normal CDF.
     _factors: tuple[np.ndarray, ...] = field(init=False, repr=False, compare=False)
+    _length: float = field(init=False, repr=False, compare=False)  # √ of the least eigenvalue
 
     def __post_init__(self) -> None:
         cov = np.asarray(self.covariances, float)
@@ -58,6 +59,7 @@ class GaussianMixture:
         s = np.sqrt(cov[:, 0, 0] - cov[:, 0, 1] ** 2 / syy)
         sy = np.sqrt(syy)
         object.__setattr__(self, "_factors", (b, s, sy))
+        object.__setattr__(self, "_length", float(np.sqrt(np.linalg.eigvalsh(cov).min())))
 
     def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return self.value_and_cum_x(x, y, cum=False)[0]
@@ -85,8 +87,7 @@ class GaussianMixture:
 
     @property
     def length_scale(self) -> float:
-        eig = np.linalg.eigvalsh(np.asarray(self.covariances, float))
-        return float(np.sqrt(eig.min()))
+        return self._length
 
 
 @dataclass(frozen=True)
@@ -177,25 +178,24 @@ class Regions:
         a2, b2 = np.concatenate(a), np.concatenate(b)
         sign = np.where(b2[:, 1] < a2[:, 1], 1.0, -1.0) * np.concatenate(w)
         levels = np.unique(a2[:, 1])
-        object.__setattr__(self, "_edges", (a2, b2, sign, levels))
+        object.__setattr__(self, "_edges", (a2, b2, sign, levels, Slabs(a2, b2)))
 
     @property
     def kinks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a, b, _, levels = self._edges
+        a, b, _, levels, _ = self._edges
         return a, b, levels
 
     def value_and_cum_x(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a, b, sign, _ = self._edges
+        sign, slabs = self._edges[2], self._edges[4]
         x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
         shape = x.shape
-        xf, yf = x.reshape(-1, 1), y.reshape(-1, 1)
-        spans = (a[:, 1] > yf) != (b[:, 1] > yf)  # (P, E), half-open like `Polygon.contains`
-        dy = np.where(spans, b[:, 1] - a[:, 1], 1.0)
-        left = xf - (a[:, 0] + (yf - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy)  # x − x_e(y)
-        phi = self.background + np.where(spans & (left > 0), sign, 0.0).sum(axis=1)
-        Phi = self.background * (xf[:, 0] - self.domain.x_min) + (
-            np.where(spans, np.maximum(left, 0.0), 0.0) @ sign
-        )
+        xf = x.reshape(-1)
+        # The edges spanning each point's height (half-open, like `Polygon.contains`).
+        valid, e, x_cross = slabs.spanning(y.reshape(-1))
+        left = xf[:, None] - x_cross  # x − x_e(y)
+        s = np.where(valid, sign[e], 0.0)
+        phi = self.background + np.sum(np.where(left > 0, s, 0.0), axis=1)
+        Phi = self.background * (xf - self.domain.x_min) + np.sum(np.maximum(left, 0.0) * s, axis=1)
         return phi.reshape(shape), Phi.reshape(shape)
 
     def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:

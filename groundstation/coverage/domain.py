@@ -81,11 +81,13 @@ class Polygon:
     holes: tuple[np.ndarray, ...] = ()
     _box: Rect = field(init=False, repr=False, compare=False)
     _segments: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
+    _slabs: Slabs = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         lo, hi = self.outer.min(axis=0), self.outer.max(axis=0)
         object.__setattr__(self, "_box", Rect(lo[0], hi[0], lo[1], hi[1]))
         object.__setattr__(self, "_segments", ring_segments(self.rings))
+        object.__setattr__(self, "_slabs", Slabs(*self._segments))
 
     @property
     def rings(self) -> tuple[np.ndarray, ...]:
@@ -110,8 +112,8 @@ class Polygon:
     def contains(self, xy: np.ndarray) -> np.ndarray:
         """Membership of points `xy` (..., 2) by the even-odd rule over every ring."""
         xy = np.asarray(xy, dtype=float)
-        a, b = self._segments
-        return _crossings(xy.reshape(-1, 2), a, b).reshape(xy.shape[:-1]) & self._box.contains(xy)
+        odd = self._slabs.crossings(xy.reshape(-1, 2)) % 2 == 1
+        return odd.reshape(xy.shape[:-1]) & self._box.contains(xy)
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         return self._segments
@@ -135,10 +137,34 @@ def ring_segments(rings: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray
     return (np.concatenate(rings), np.concatenate([np.roll(ring, -1, axis=0) for ring in rings]))
 
 
-def _crossings(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Whether a ray from each point towards +x crosses the segments an odd number of times."""
-    x, y = points[:, :1], points[:, 1:]
-    spans = (a[:, 1] > y) != (b[:, 1] > y)  # (P, E); half-open, so a vertex counts once
-    dy = np.where(spans, b[:, 1] - a[:, 1], 1.0)
-    x_cross = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / dy
-    return (np.count_nonzero(spans & (x < x_cross), axis=1) % 2).astype(bool)
+class Slabs:
+    """The edges (a, b) sorted into horizontal slabs between consecutive vertex heights, so that a
+    ray from a point towards +x is tested against the few edges of its slab, not all of them."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
+        self.a, self.b = a, b
+        self.levels = np.unique(np.concatenate([a[:, 1], b[:, 1]]))
+        mid = 0.5 * (self.levels[:-1] + self.levels[1:])
+        spans = (a[:, 1] > mid[:, None]) != (b[:, 1] > mid[:, None])  # (S, E)
+        width = max(1, int(spans.sum(axis=1).max(initial=0)))
+        # Each slab's edges, padded with -1; an edge spans its slab's open interval, and the
+        # half-open rule (a vertex counts once) then agrees with it on the slab's lower level.
+        order = np.argsort(~spans, axis=1, kind="stable")[:, :width]
+        self.edges = np.where(np.take_along_axis(spans, order, axis=1), order, -1)
+
+    def spanning(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For heights y (P,): the edges (P, K) that span each (valid (P, K); padding is edge 0,
+        not valid) and where each crosses the line, x_e(y) (P, K)."""
+        slab = np.searchsorted(self.levels, y, side="right") - 1
+        inside = (slab >= 0) & (slab < len(self.edges))
+        idx = self.edges[np.clip(slab, 0, len(self.edges) - 1)]  # (P, K)
+        valid = (idx >= 0) & inside[:, None]
+        e = np.where(valid, idx, 0)
+        ax, ay, bx, by = self.a[e, 0], self.a[e, 1], self.b[e, 0], self.b[e, 1]
+        dy = np.where(by != ay, by - ay, 1.0)
+        return valid, e, ax + (y[:, None] - ay) * (bx - ax) / dy
+
+    def crossings(self, points: np.ndarray) -> np.ndarray:
+        """(P,) how many edges a ray from each point towards +x crosses (0 outside the slabs)."""
+        valid, _e, x_cross = self.spanning(points[:, 1])
+        return np.count_nonzero(valid & (points[:, :1] < x_cross), axis=1)

@@ -402,7 +402,7 @@ def _boundary(
     n_split = np.maximum(1, np.ceil(length / piece).astype(int))
     k = np.arange(int(n_split.max()) + 1)
     ts = [np.minimum(k[None, :] / n_split[:, None], 1.0)]
-    ts.append(_t_circle(a, d, p[touching], r[touching]))
+    ts.append(_t_circle(a, d, p[touching], r[touching], reach[touching].T))
     if len(levels):
         ts.append(_t_segments(a, d, kink_a, kink_b))
         ts.append(_t_levels(a, d, levels))
@@ -426,15 +426,23 @@ def _boundary(
     return float(np.sum((1.0 - W) * I_F)), mass, H_max
 
 
-def _t_circle(a: np.ndarray, d: np.ndarray, p: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(E, 2N): parameters t where segment a + t·d meets each circle; 0 where it does not."""
-    f = a[:, None, :] - p[None, :, :]  # (E, N, 2)
-    dd = np.sum(d * d, axis=-1)[:, None]
-    fd = np.einsum("enk,ek->en", f, d)
-    disc = fd * fd - dd * (np.sum(f * f, axis=-1) - r[None, :] ** 2)
-    root = np.sqrt(np.maximum(disc, 0.0))
-    out = [(-fd - root) / dd, (-fd + root) / dd]
-    return np.clip(np.concatenate([np.where(disc > 0, t, 0.0) for t in out], axis=1), 0.0, 1.0)
+def _t_circle(
+    a: np.ndarray, d: np.ndarray, p: np.ndarray, r: np.ndarray, reach: np.ndarray
+) -> np.ndarray:
+    """(E, 2N): parameters t where segment a + t·d meets each circle; 0 where it does not.
+    reach (E, N): the pairs to look at (a circle that does not reach a segment cannot meet it)."""
+    out = np.zeros((len(a), 2 * len(p)))
+    e, c = np.nonzero(reach)
+    fx, fy = a[e, 0] - p[c, 0], a[e, 1] - p[c, 1]
+    dx, dy = d[e, 0], d[e, 1]
+    dd = dx * dx + dy * dy
+    fd = fx * dx + fy * dy
+    disc = fd * fd - dd * (fx * fx + fy * fy - r[c] ** 2)
+    hit = disc > 0
+    root = np.sqrt(np.where(hit, disc, 0.0))
+    out[e, c] = np.where(hit, np.clip((-fd - root) / dd, 0.0, 1.0), 0.0)
+    out[e, len(p) + c] = np.where(hit, np.clip((-fd + root) / dd, 0.0, 1.0), 0.0)
+    return out
 
 
 def _t_segments(a: np.ndarray, d: np.ndarray, c: np.ndarray, e: np.ndarray) -> np.ndarray:
