@@ -27,10 +27,12 @@ class Rect:
     x_max: float
     y_min: float
     y_max: float
+    _segments: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (self.x_min < self.x_max and self.y_min < self.y_max):
             raise ValueError(f"empty rectangle {self}")
+        object.__setattr__(self, "_segments", ring_segments(self.rings))
 
     @property
     def width(self) -> float:
@@ -65,10 +67,10 @@ class Rect:
         return (x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
-        return ring_segments(self.rings)
+        return self._segments
 
     def flux_mask(self) -> np.ndarray:
-        return np.array([False, True, False, False])  # the right edge of `rings`
+        return _RIGHT_EDGE
 
 
 @dataclass(frozen=True)
@@ -124,6 +126,7 @@ class Polygon:
 
 
 Domain = Rect | Polygon
+_RIGHT_EDGE = np.array([False, True, False, False])  # of `Rect.rings`: the flux segment
 
 
 def signed_area(ring: np.ndarray) -> float:
@@ -157,7 +160,7 @@ class Slabs:
         not valid) and where each crosses the line, x_e(y) (P, K)."""
         slab = np.searchsorted(self.levels, y, side="right") - 1
         inside = (slab >= 0) & (slab < len(self.edges))
-        idx = self.edges[np.clip(slab, 0, len(self.edges) - 1)]  # (P, K)
+        idx = self.edges[np.minimum(np.maximum(slab, 0), len(self.edges) - 1)]  # (P, K)
         valid = (idx >= 0) & inside[:, None]
         e = np.where(valid, idx, 0)
         ax, ay, bx, by = self.a[e, 0], self.a[e, 1], self.b[e, 0], self.b[e, 1]

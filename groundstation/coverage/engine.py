@@ -172,30 +172,28 @@ def _segment_crossings(
 ) -> np.ndarray:
     """Angles (N, M) where each circle (p, r) meets a segment a→b, padded with 0 (a breakpoint
     anyway). reach (N, E): the segments each disk reaches; the others are not looked at."""
-    rows, cols = np.flatnonzero(reach.any(axis=1)), np.flatnonzero(reach.any(axis=0))
-    if not len(rows):
+    c, e = np.nonzero(reach)
+    if not len(c):
         return np.zeros((len(p), 0))
-    a, b = a[cols], b[cols]
-    d = (b - a)[None, :, :]  # (1, E, 2)
-    f = a[None, :, :] - p[rows, None, :]  # (S, E, 2)
-    dd = np.sum(d * d, axis=-1)
-    fd = np.sum(f * d, axis=-1)
-    disc = fd * fd - dd * (np.sum(f * f, axis=-1) - r[rows, None] ** 2)
+    fx, fy = a[e, 0] - p[c, 0], a[e, 1] - p[c, 1]
+    dx, dy = b[e, 0] - a[e, 0], b[e, 1] - a[e, 1]
+    dd = dx * dx + dy * dy
+    fd = fx * dx + fy * dy
+    disc = fd * fd - dd * (fx * fx + fy * fy - r[c] ** 2)
     root = np.sqrt(np.maximum(disc, 0.0))
-    found = []
-    for t in ((-fd - root) / dd, (-fd + root) / dd):
+    found = np.zeros((len(p), 2 * reach.shape[1]))
+    for k, t in enumerate(((-fd - root) / dd, (-fd + root) / dd)):
         hit = (disc > 0) & (t >= 0.0) & (t <= 1.0)
-        q = f + t[..., None] * d
-        found.append(np.where(hit, np.mod(np.arctan2(q[..., 1], q[..., 0]), TWO_PI), 0.0))
-    angles = np.concatenate(found, axis=1)
-    width = int(np.count_nonzero(angles, axis=1).max())
-    out = np.zeros((len(p), width))
-    out[rows] = np.sort(angles, axis=1)[:, angles.shape[1] - width :]
-    return out
+        angle = np.mod(np.arctan2(fy + t * dy, fx + t * dx), TWO_PI)
+        found[c, 2 * e + k] = np.where(hit, angle, 0.0)
+    width = int(np.count_nonzero(found, axis=1).max())
+    return np.sort(found, axis=1)[:, found.shape[1] - width :]
 
 
 def _level_crossings(p: np.ndarray, r: np.ndarray, levels: np.ndarray) -> np.ndarray:
     """Angles (N, 2L) where each circle meets the lines y = levels; 0 where it does not."""
+    if not len(levels):
+        return np.zeros((len(p), 0))
     c = (levels[None, :] - p[:, 1:2]) / np.where(r > 0, r, 1.0)[:, None]
     hit = np.abs(c) < 1.0
     s = np.arcsin(np.clip(c, -1.0, 1.0))
@@ -402,7 +400,9 @@ def _boundary(
     n_split = np.maximum(1, np.ceil(length / piece).astype(int))
     k = np.arange(int(n_split.max()) + 1)
     ts = [np.minimum(k[None, :] / n_split[:, None], 1.0)]
-    ts.append(_t_circle(a, d, p[touching], r[touching], reach[touching].T))
+    crossings = _t_circle(a, d, p[touching], r[touching], reach[touching].T)
+    width = int(np.count_nonzero(crossings, axis=1).max(initial=0))
+    ts.append(np.sort(crossings, axis=1)[:, crossings.shape[1] - width :])  # the hits, 0-padded
     if len(levels):
         ts.append(_t_segments(a, d, kink_a, kink_b))
         ts.append(_t_levels(a, d, levels))
@@ -440,8 +440,8 @@ def _t_circle(
     disc = fd * fd - dd * (fx * fx + fy * fy - r[c] ** 2)
     hit = disc > 0
     root = np.sqrt(np.where(hit, disc, 0.0))
-    out[e, c] = np.where(hit, np.clip((-fd - root) / dd, 0.0, 1.0), 0.0)
-    out[e, len(p) + c] = np.where(hit, np.clip((-fd + root) / dd, 0.0, 1.0), 0.0)
+    out[e, c] = np.where(hit, np.minimum(np.maximum((-fd - root) / dd, 0.0), 1.0), 0.0)
+    out[e, len(p) + c] = np.where(hit, np.minimum(np.maximum((-fd + root) / dd, 0.0), 1.0), 0.0)
     return out
 
 
