@@ -23,6 +23,16 @@ from groundstation.coverage.engine import CoverageProblem
 QUAD = {"epsabs": 1e-12, "epsrel": 1e-11, "limit": 400}
 
 
+def edge_distance(domain, xy: np.ndarray) -> np.ndarray:
+    """(N,) distance from each point to the nearest edge of a polygon domain (its fence's
+    oracle in the closed-loop tests)."""
+    a, b = domain.segments()
+    d = b - a
+    f = xy[:, None, :] - a[None]
+    t = np.clip(np.einsum("nek,ek->ne", f, d) / np.sum(d * d, axis=1), 0.0, 1.0)
+    return np.min(np.linalg.norm(f - t[..., None] * d, axis=-1), axis=1)
+
+
 def _segments(problem: CoverageProblem) -> tuple[np.ndarray, np.ndarray]:
     a, b = problem.domain.segments()
     kinks = getattr(problem.density, "kinks", None)

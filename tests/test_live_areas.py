@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from flights import fly
+from polygon_reference import edge_distance
 
 from groundstation.config.live import load_live
-from groundstation.coverage.domain import Polygon
 from groundstation.coverage.engine import evaluate
 from groundstation.live.figures import plot_run
 from groundstation.live.supervisor import SwarmPhase
@@ -25,14 +25,6 @@ from groundstation.vehicles.frames import MissionFrame
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("flights")]
 log = logging.getLogger(__name__)
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "hillside-search.toml"
-
-
-def edge_distance(domain: Polygon, xy: np.ndarray) -> np.ndarray:
-    a, b = domain.segments()
-    d = b - a
-    f = xy[:, None, :] - a[None]
-    t = np.clip(np.einsum("nek,ek->ne", f, d) / np.sum(d * d, axis=1), 0.0, 1.0)
-    return np.min(np.linalg.norm(f - t[..., None] * d, axis=-1), axis=1)
 
 
 def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(tmp_path) -> None:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+from polygon_reference import edge_distance
 
 from groundstation.coverage.density import GaussianMixture, Regions
 from groundstation.coverage.domain import Polygon
@@ -20,15 +21,6 @@ from groundstation.safety.walls import wall_terms
 TAN = float(np.tan(np.radians(35.0)))
 DT = 0.05
 CFG = SafetyConfig(fence_margin=0.05, d_safe=0.1, z_min=0.2, z_max=2.0, max_speed=1.0)
-
-
-def edge_distance(domain: Polygon, xy: np.ndarray) -> np.ndarray:
-    """(N,) distance from each point to the nearest edge of the domain."""
-    a, b = domain.segments()
-    d = b - a
-    f = xy[:, None, :] - a[None]
-    t = np.clip(np.einsum("nek,ek->ne", f, d) / np.sum(d * d, axis=1), 0.0, 1.0)
-    return np.min(np.linalg.norm(f - t[..., None] * d, axis=-1), axis=1)
 
 
 def fly(domain: Polygon, density, start: np.ndarray, seconds: float, mode: str = "decentralized"):

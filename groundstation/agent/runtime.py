@@ -29,7 +29,6 @@ Fault injection for tests (`AgentOptions.faults`): received states pass a seeded
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import math
 import secrets
@@ -43,11 +42,9 @@ import numpy as np
 from groundstation.agent.controller import AgentController, AgentStep
 from groundstation.agent.coordinator import AgentCoordinator
 from groundstation.agent.neighbours import NeighbourTable
-from groundstation.config.density_file import load_density
 from groundstation.config.keyspace import cell_size_m, mission_name
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
-from groundstation.coverage.engine import evaluate
 from groundstation.safety import SafetyConfig
 from groundstation.vehicles.adapter import LiveAdapter, TickStats, velocity_setpoint
 from groundstation.vehicles.control import Health, clearance_m
@@ -64,7 +61,6 @@ from protocols.bus.session import open_session
 from protocols.link_faults import Direction, LinkFaults, LinkShaper
 from protocols.mavlink.codec import MAVLinkMessage
 from protocols.mavlink.link import Endpoint
-from protocols.tables import ConfigError
 
 STATUS_PERIOD_S = 1.0
 
@@ -160,8 +156,6 @@ class Agent(LiveAdapter):
             max_error_m=cfg.max_position_error_m,
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
-        self.h_max = evaluate(self.scenario.problem, np.zeros((0, 3))).H_max
-        self.density_version = 0  # how many times the operator replaced the density
 
     async def _open(self) -> list[asyncio.Task]:
         loop = self._loop
@@ -366,21 +360,13 @@ class Agent(LiveAdapter):
         """`density FILE` from the bus: this agent loads FILE itself (`config.density_file`)."""
         if self.coordinator.ending is not None:
             return "error: density refused: the mission is ending"
-        try:
-            density = load_density(Path(name).expanduser(), self.scenario)
-        except ConfigError as err:
-            self.coordinator.events.notice(f"density {name} refused: {err}")
-            return f"error: density {name} refused, the mission goes on unchanged: {err}"
-        old = self.h_max
-        problem = dataclasses.replace(self.scenario.problem, density=density)
-        self.scenario = dataclasses.replace(self.scenario, problem=problem)
-        self.controller.problem = problem
-        self.h_max = evaluate(problem, np.zeros((0, 3))).H_max
-        self.density_version += 1
-        self.coordinator.density_changed(f"density: {name} replaces the density (version "
-                                         f"{self.density_version}): H_max {old:.6f} -> "
-                                         f"{self.h_max:.6f}")  # fmt: skip
-        return f"ok: density {name}: H_max {old:.6f} -> {self.h_max:.6f}"
+        answer, note = self.replace_density(name)
+        if note is None:
+            self.coordinator.events.notice(answer)
+            return answer
+        self.controller.problem = self.scenario.problem
+        self.coordinator.density_changed(note)
+        return answer
 
     async def _statuses(self) -> None:
         k = 0

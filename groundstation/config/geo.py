@@ -144,11 +144,15 @@ def _ring(coords: object, where: str, *, lat_first: bool = False) -> np.ndarray:
     return latlon
 
 
-def _geojson(text: str) -> list[GeoShape]:
+def _json(text: str) -> object:
     try:
-        data = json.loads(text)
+        return json.loads(text)
     except json.JSONDecodeError as err:
         raise _BadFileError(f"not valid JSON ({err})") from None
+
+
+def _geojson(text: str) -> list[GeoShape]:
+    data = _json(text)
     if not isinstance(data, dict):
         raise _BadFileError("not a GeoJSON object")
     if data.get("type") == "FeatureCollection":
@@ -228,10 +232,7 @@ def _number_or_text(value: str) -> float | str:
 
 
 def _plan(text: str) -> GeoAreas:
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise _BadFileError(f"not valid JSON ({err})") from None
+    data = _json(text)
     fence = data.get("geoFence") if isinstance(data, dict) else None
     if not isinstance(fence, dict):
         raise _BadFileError(

@@ -9,9 +9,7 @@ operator socket.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import math
-import shutil
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -19,10 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.config.density_file import load_density
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
-from groundstation.coverage.engine import evaluate
 from groundstation.live.loop import ControlLoop, TickResult
 from groundstation.live.supervisor import FINISHED, Supervisor
 from groundstation.safety import SafetyConfig
@@ -31,7 +27,6 @@ from groundstation.vehicles.control import Health, Mode
 from groundstation.vehicles.events import EventQueue
 from groundstation.vehicles.fleet import VehicleState
 from protocols.mavlink.link import Endpoint
-from protocols.tables import ConfigError
 
 _HEALTH_WORDS = {Health.FRESH: "fresh again", Health.STALE: "stale (held at zero velocity)",
                  Health.LOST: "lost (out of the computation)",
@@ -96,8 +91,6 @@ class MissionService(LiveAdapter):
 
     def _begin(self, now: float) -> None:
         self.supervisor = Supervisor(self.config, self.scenario.positions, now, self.safety)
-        self.h_max = evaluate(self.scenario.problem, np.zeros((0, 3))).H_max
-        self.density_version = 0  # how many times the operator replaced the density
         self.loop = ControlLoop(
             self.scenario.problem,
             self.safety,
@@ -158,24 +151,13 @@ class MissionService(LiveAdapter):
         refusal = self.supervisor.density_refusal()
         if refusal is not None:
             return f"error: density refused: {refusal}"
-        try:
-            density = load_density(Path(name).expanduser(), self.scenario)
-        except ConfigError as err:
-            self.event(now, f"density {name} refused: {err}")
-            return f"error: density {name} refused, the mission goes on unchanged: {err}"
-        old = self.h_max
-        problem = dataclasses.replace(self.scenario.problem, density=density)
-        self.scenario = dataclasses.replace(self.scenario, problem=problem)
-        self.loop.problem = problem
-        self.h_max = evaluate(problem, np.zeros((0, 3))).H_max
-        self.density_version += 1
-        if self.recorder is not None:  # for the figures: the run folder holds every density flown
-            copy = self.out_dir / f"density-{self.density_version}{Path(name).suffix}"
-            shutil.copyfile(Path(name).expanduser(), copy)
-        self.supervisor.density_changed(f"density: {name} replaces the density (version "
-                                        f"{self.density_version}): H_max {old:.6f} -> "
-                                        f"{self.h_max:.6f}")  # fmt: skip
-        return f"ok: density {name}: H_max {old:.6f} -> {self.h_max:.6f}"
+        answer, note = self.replace_density(name)
+        if note is None:
+            self.event(now, answer)
+            return answer
+        self.loop.problem = self.scenario.problem
+        self.supervisor.density_changed(note)
+        return answer
 
     # -- the control tick -----------------------------------------------------------------------
     def _tick(self, now: float) -> None:

@@ -23,7 +23,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
+import shutil
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Hashable, Iterable, Sequence
@@ -33,8 +35,10 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from groundstation.config.density_file import load_density
 from groundstation.config.mission import MissionConfig
 from groundstation.config.scenario import Scenario
+from groundstation.coverage.engine import evaluate
 from groundstation.vehicles.events import EventQueue, PositionIn, VehicleHeard
 from groundstation.vehicles.fleet import VehicleState
 from groundstation.vehicles.frames import MissionFrame
@@ -45,6 +49,7 @@ from protocols.clock import MissionClock, cancel_all
 from protocols.mavlink.codec import LinkCounters, MAVLinkMessage
 from protocols.mavlink.link import Endpoint, Link, gcs_heartbeat, open_link
 from protocols.mavlink.signing import Channel, LinkSigner, key_id, load_timestamp, save_timestamp
+from protocols.tables import ConfigError
 
 log = logging.getLogger(__name__)
 MAV = mavlink2
@@ -135,6 +140,8 @@ class LiveAdapter(ABC):
         self.mirrors: list[Link] = []
         #: Messages from the mirrors: relayed, dropped (read-only or no such vehicle), blocked.
         self.mirror_counts = {"relayed": 0, "dropped": 0, "blocked": 0}
+        self.h_max = evaluate(scenario.problem, np.zeros((0, 3))).H_max  # of the density flown
+        self.density_version = 0  # how many times the operator replaced the density
 
     # -- what a subclass provides ---------------------------------------------------------------
     @abstractmethod
@@ -339,6 +346,27 @@ class LiveAdapter(ABC):
             self._vehicle_heard(event.vehicle, self._link_index.get(event.link.name), now)
         else:
             self.event(now, event.describe())  # type: ignore[attr-defined]
+
+    def replace_density(self, name: str) -> tuple[str, str | None]:
+        """`density FILE`: make FILE's density the scenario's (`config.density_file`); returns
+        the operator's answer and the events line (None: refused, and nothing changed). The
+        subclass hands the new problem to its controller and its core. The run folder keeps a
+        copy of each density flown, for the figures."""
+        path = Path(name).expanduser()
+        try:
+            density = load_density(path, self.scenario)
+        except ConfigError as err:
+            return f"error: density {name} refused, the mission goes on unchanged: {err}", None
+        old = self.h_max
+        problem = dataclasses.replace(self.scenario.problem, density=density)
+        self.scenario = dataclasses.replace(self.scenario, problem=problem)
+        self.h_max = evaluate(problem, np.zeros((0, 3))).H_max
+        self.density_version += 1
+        if self.recorder is not None and self.out_dir is not None:
+            shutil.copyfile(path, self.out_dir / f"density-{self.density_version}{path.suffix}")
+        change = f"H_max {old:.6f} -> {self.h_max:.6f}"
+        note = f"density: {name} replaces the density (version {self.density_version}): {change}"
+        return f"ok: density {name}: {change}", note
 
     def event(self, now: float, text: str) -> None:
         """Log one line: the adapter's list, `events.log` and the logger."""
