@@ -221,3 +221,41 @@ def test_stage_descend_hold_and_a_stale_own_position(live):
     held = controller(live).step(own, False, none, Mode.COVER)
     np.testing.assert_allclose(held.vel_ned, 0.0)
     assert held.H_local > 0
+
+
+def test_agents_with_mixed_cameras_use_each_others(live):
+    """Eight robots, each with a camera of its own (three makes): every agent, told its robot and
+    given its neighbours' robots as their states carry them, computes the central tick's row, the
+    central tick using each vehicle's robot id. With the neighbours' robots unknown, it does not."""
+    import dataclasses
+
+    from groundstation.coverage.engine import Camera
+    from groundstation.coverage.sensing import exponential, inverse_square
+
+    scenario, mission, safety, frame = live
+    makes = (Camera(0.7, scenario.problem.sensing), Camera(1.0, inverse_square(1.0)),
+             Camera(0.45, exponential(1.2)))  # fmt: skip
+    problem = dataclasses.replace(scenario.problem, cameras=tuple(makes[k % 3] for k in range(8)))
+    rng = np.random.default_rng(5)
+    pos = random_swarm(rng, 8, problem)
+    robots = rng.permutation(8)  # vehicle i flies robot robots[i]
+    loop = ControlLoop(problem, safety, frame, period_s=PERIOD, margin_m=mission.tracking_margin_m,
+                       error_floor_m=mission.position_error_floor_m,
+                       max_error_m=mission.max_position_error_m)  # fmt: skip
+    snap = FleetSnapshot(0.0, np.arange(1, 9), pos, np.zeros(8), np.zeros(8))
+    central = loop.tick(snap, Mode.COVER, robots=robots)
+    clearance = loop.clearance(snap) * frame.scale_m
+    wrong = 0
+    for i in range(8):
+        agent = AgentController(problem, safety, frame, AgentConfig(), period_s=PERIOD,
+                                stale_after_s=mission.stale_after_s,
+                                margin_m=mission.tracking_margin_m,
+                                max_error_m=mission.max_position_error_m,
+                                robot=int(robots[i]))  # fmt: skip
+        nb = view(frame, np.delete(pos, i, axis=0), clearance_m=np.delete(clearance, i))
+        told = dataclasses.replace(nb, robots=np.delete(robots, i))
+        step = agent.step(pos[i], True, told, Mode.COVER, clearance_m=clearance[i])
+        np.testing.assert_allclose(step.u_domain, central.u_domain[i], atol=2e-6)
+        blind = agent.step(pos[i], True, nb, Mode.COVER, clearance_m=clearance[i])
+        wrong += not np.allclose(blind.u_domain, central.u_domain[i], atol=1e-4)
+    assert wrong > 0

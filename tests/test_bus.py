@@ -37,6 +37,7 @@ def sample_state(**changes) -> VehicleState:
         "vel_enu_mps": (0.5, -0.25, 0.125),
         "flags": Flag.SETTLED | Flag.ENDING,
         "clearance_m": 0.375,
+        "robot": 3,
     }
     fields.update(changes)
     return VehicleState(**fields)
@@ -45,7 +46,7 @@ def sample_state(**changes) -> VehicleState:
 def test_state_round_trips_exactly():
     state = sample_state()
     data = state.encode()
-    assert len(data) == STATE_SIZE == 63
+    assert len(data) == STATE_SIZE == 65
     assert VehicleState.decode(data) == state
 
 

@@ -13,6 +13,7 @@ from groundstation.config.geo import CIRCLE_SIDES, GeoOrigin, east_north_m, read
 from groundstation.config.scenario import load_scenario
 from groundstation.coverage.density import Regions
 from groundstation.coverage.domain import Polygon
+from groundstation.coverage.engine import evaluate
 from protocols.tables import ConfigError
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
@@ -190,4 +191,98 @@ def test_a_robot_in_a_hole_or_outside_is_named(tmp_path: Path) -> None:
     )
     assert refused(scenario(tmp_path, domain, x=5, y=1)) == (
         "robots[0].position: (5, 1) is outside the domain"
+    )
+
+
+def test_a_geo_raster_covers_its_own_extent_and_is_zero_outside(tmp_path: Path) -> None:
+    """A 10 × 8 grid of ones, 1 m cells, its south-west sample 3 m east and 2 m north of the
+    origin, over a 25 m × 20 m field: ∫_D φ is the 9 m × 7 m it covers; the gradient is H's."""
+    np.save(tmp_path / "r.npy", np.ones((8, 10)))
+    lat, lon = GeoOriginFix.corner(3.0, 2.0)
+    density = (f'kind = "raster"\nfile = "r.npy"\ncorner = [{lat!r}, {lon!r}]\ncell_m = 1.0\n'
+               'origin = [-35.363262, 149.165237, 584.0]\nscale = 1.0')  # fmt: skip
+    s = load_scenario(scenario(tmp_path, "x = [-10, 15]\ny = [-10, 10]", density, x=4, y=3))
+    problem = s.problem
+    assert evaluate(problem, np.zeros((0, 3))).H_max == pytest.approx(9.0 * 7.0, abs=1e-6)
+    x = np.array([[4.0, 3.0, 2.0], [11.5, 8.5, 3.0], [-1.0, -2.0, 4.0]])
+    state = evaluate(problem, x)
+    h = 1e-6
+    for i in range(3):
+        for k in range(3):
+            e = np.zeros_like(x)
+            e[i, k] = h
+            fd = (evaluate(problem, x + e).H - evaluate(problem, x - e).H) / (2 * h)
+            assert state.gradient[i, k] == pytest.approx(fd, abs=1e-5)
+    missing = density.replace("cell_m = 1.0\n", "")
+    assert refused(
+        scenario(tmp_path, "x = [-10, 15]\ny = [-10, 10]", missing, x=4, y=3)
+    ).startswith("density.cell_m: ")
+
+
+class GeoOriginFix:
+    @staticmethod
+    def corner(east_m: float, north_m: float) -> tuple[float, float]:
+        import pymap3d
+
+        lat, lon, _ = pymap3d.enu2geodetic(east_m, north_m, 0.0, ORIGIN.lat_deg, ORIGIN.lon_deg,
+                                           ORIGIN.alt_m)  # fmt: skip
+        return float(lat), float(lon)
+
+
+def _geotiff(path: Path, grid: np.ndarray, west: float, north: float, deg: float,
+             crs: int = 4326) -> None:  # fmt: skip
+    """A north-up GeoTIFF: tie point at the top-left corner, square pixels of `deg` degrees."""
+    import tifffile
+
+    key = 2048 if crs == 4326 else 3072  # GeographicTypeGeoKey or ProjectedCSTypeGeoKey
+    geokeys = (1, 1, 0, 1, key, 0, 1, crs)
+    tifffile.imwrite(path, grid.astype(np.float32), extratags=[
+        (33550, "d", 3, (deg, deg, 0.0), False),
+        (33922, "d", 6, (0.0, 0.0, 0.0, west, north, 0.0), False),
+        (34735, "H", len(geokeys), geokeys, False),
+    ])  # fmt: skip
+
+
+def test_a_geotiff_probability_map_is_read_north_up_in_latitude_and_longitude(tmp_path):
+    import pymap3d
+
+    grid = np.ones((6, 9))
+    grid[0] = 5.0  # the top row is the northern one
+    deg = 2e-5  # about 2.2 m by 1.8 m at this latitude
+    west, north = ORIGIN.lon_deg + 1e-4, ORIGIN.lat_deg + 3e-4
+    _geotiff(tmp_path / "map.tif", grid, west, north, deg)
+    density = ('kind = "raster"\nfile = "map.tif"\norigin = [-35.363262, 149.165237, 584.0]\n'
+               "scale = 1.0")  # fmt: skip
+    problem = load_scenario(scenario(tmp_path, "x = [-50, 50]\ny = [-50, 50]", density,
+                                     x=12, y=28)).problem  # fmt: skip
+    # Its samples are the pixel centres; the grid covers from the first centre to the last.
+    e0, n0, _ = pymap3d.geodetic2enu(north - 5.5 * deg, west + 0.5 * deg, ORIGIN.alt_m,
+                                     ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)  # fmt: skip
+    e1, n1, _ = pymap3d.geodetic2enu(north - 0.5 * deg, west + 8.5 * deg, ORIGIN.alt_m,
+                                     ORIGIN.lat_deg, ORIGIN.lon_deg, ORIGIN.alt_m)  # fmt: skip
+    ext = problem.density.domain
+    np.testing.assert_allclose([ext.x_min, ext.x_max, ext.y_min, ext.y_max], [e0, e1, n0, n1],
+                               atol=1e-6)  # fmt: skip
+    phi = problem.density.value(np.array([e0 + 1.0, e0 + 1.0]), np.array([n1 - 1e-9, n0 + 1e-9]))
+    np.testing.assert_allclose(phi, [5.0, 1.0], atol=1e-6)  # north up
+    # A grid of ones: ∫_D φ is the area between the first and the last pixel centres, exactly
+    # (bilinear φ is constant; a varying grid's row kinks are not breakpoints of the engine).
+    _geotiff(tmp_path / "map.tif", np.ones((6, 9)), west, north, deg)
+    ones = load_scenario(tmp_path / "s.toml").problem
+    assert evaluate(ones, np.zeros((0, 3))).H_max == pytest.approx((e1 - e0) * (n1 - n0),
+                                                                   rel=1e-9)  # fmt: skip
+
+
+def test_a_geotiff_in_another_crs_or_without_georeference_is_refused(tmp_path: Path) -> None:
+    import tifffile
+
+    density = ('kind = "raster"\nfile = "map.tif"\norigin = [-35.363262, 149.165237, 584.0]\n'
+               "scale = 1.0")  # fmt: skip
+    _geotiff(tmp_path / "map.tif", np.ones((4, 4)), 149.1652, -35.3630, 1e-5, crs=32755)
+    text = refused(scenario(tmp_path, "x = [-50, 50]\ny = [-50, 50]", density))
+    assert text == ("density.file: map.tif: CRS EPSG:32755 is not supported; reproject it to "
+                    "EPSG:4326 (latitude/longitude)")  # fmt: skip
+    tifffile.imwrite(tmp_path / "map.tif", np.ones((4, 4), dtype=np.float32))
+    assert refused(scenario(tmp_path, "x = [-50, 50]\ny = [-50, 50]", density)).endswith(
+        "not georeferenced (no tie point and pixel scale)"
     )

@@ -77,11 +77,14 @@ class AgentController:
         stale_after_s: float,
         margin_m: float = 0.0,
         max_error_m: float = 0.0,
+        robot: int = 0,
     ) -> None:
         """``margin_m``: kept beyond d_safe, as the central loop's tracking margin;
         ``max_error_m``: the largest clearance counted (metres; the mission's maximum position
-        uncertainty)."""
+        uncertainty); ``robot``: its robot id, for its camera (its neighbours' come with their
+        states)."""
         self.problem = problem
+        self.robot = robot
         self.frame = frame
         filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
         self.max_clearance = max_error_m / frame.scale_m
@@ -117,7 +120,8 @@ class AgentController:
         own = np.asarray(position, dtype=float).reshape(3)
         own_eval = own.copy()
         own_eval[2] = max(own_eval[2], Z_EVAL_FLOOR)
-        radius = float(self.problem.radius(own_eval[2]))
+        own_robot = np.array([self.robot])
+        radius = float(self.problem.radius(own_eval[2:], own_robot)[0])
         age = neighbours.age_s
         fresh = age <= self.stale_after_s
         reckoned = neighbours.pos_enu_m + np.where(
@@ -127,14 +131,15 @@ class AgentController:
 
         nb_eval = nb_pos.copy()
         nb_eval[:, 2] = np.maximum(nb_eval[:, 2], Z_EVAL_FLOOR)
-        nb_r = self.problem.radius(nb_eval[:, 2])
+        nb_r = self.problem.radius(nb_eval[:, 2], neighbours.robots)
         planar2 = np.sum((nb_eval[:, :2] - own_eval[:2]) ** 2, axis=1)
         overlap = planar2 < (radius + nb_r) ** 2
         cover = fresh & in_phases(neighbours.phase, COVERAGE_PHASES) & overlap
         H_local = np.nan
         u_nom = np.zeros(3)
         if mode is Mode.COVER:
-            state = evaluate(self.problem, np.vstack([own_eval, nb_eval[cover]]))
+            robots = np.concatenate([own_robot, neighbours.robots[cover]])
+            state = evaluate(self.problem, np.vstack([own_eval, nb_eval[cover]]), robots)
             H_local = state.H
             u_nom = state.u_nominal[0].copy()
         elif mode is Mode.STAGE:

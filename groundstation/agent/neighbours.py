@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from groundstation.vehicles.events import EventQueue
-from protocols.bus.payload import Flag, PayloadError, Phase, StampClock, VehicleState
+from protocols.bus.payload import ROBOT_UNKNOWN, Flag, PayloadError, Phase, StampClock, VehicleState
 
 #: Positions farther than this from the mission origin (m), or faster than this (m/s), are not
 #: a vehicle of this mission.
@@ -72,10 +72,13 @@ class NeighbourView:
     phase: np.ndarray  # (N,) Phase values
     flags: np.ndarray  # (N,) Flag values
     clearance_m: np.ndarray | None = None  # (N,) each one's position clearance (None: 0)
+    robots: np.ndarray | None = None  # (N,) each one's robot id, ROBOT_UNKNOWN if it gave none
 
     def __post_init__(self) -> None:
         if self.clearance_m is None:
             object.__setattr__(self, "clearance_m", np.zeros(len(self.sysids)))
+        if self.robots is None:
+            object.__setattr__(self, "robots", np.full(len(self.sysids), ROBOT_UNKNOWN))
 
     def __len__(self) -> int:
         return len(self.sysids)
@@ -166,6 +169,7 @@ class NeighbourTable:
             phase=np.array([int(n.state.phase) for n in ns], dtype=int),
             flags=np.array([int(n.state.flags) for n in ns], dtype=int),
             clearance_m=np.array([n.state.clearance_m for n in ns], dtype=float),
+            robots=np.array([n.state.robot for n in ns], dtype=int),
         )
 
 

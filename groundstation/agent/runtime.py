@@ -154,6 +154,7 @@ class Agent(LiveAdapter):
             stale_after_s=cfg.stale_after_s,
             margin_m=cfg.tracking_margin_m,
             max_error_m=cfg.max_position_error_m,
+            robot=self.robot,
         )
         self.table = NeighbourTable(0, self.stamps, cfg.agent.forget_after_s)
 
@@ -300,6 +301,7 @@ class Agent(LiveAdapter):
             vel_enu_mps=(ve, vn, -vd),
             flags=self.coordinator.flags,
             clearance_m=clearance,
+            robot=self.robot,
         )
         self._publisher.put(state.encode())
         self.stats.published += 1

@@ -79,11 +79,6 @@ def run(args: argparse.Namespace) -> int:
     from protocols.tables import ConfigError
 
     scenario, mission, safety = load_live(args.scenario)
-    if scenario.problem.cameras:
-        # A neighbour's state on the bus does not say which robot (camera) it is.
-        raise ConfigError("robots", "per-robot cameras (half_angle_deg, model or "
-                          "reference_altitude in [[robots]]) are flown by `groundstation run` "
-                          "only; the agents' bus does not carry each vehicle's camera")  # fmt: skip
     try:
         endpoint = Endpoint.parse(args.vehicle)
     except ValueError as err:

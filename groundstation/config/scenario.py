@@ -13,16 +13,17 @@ from pathlib import Path
 import numpy as np
 import rtoml
 
-from groundstation.config.areas import parse_domain, parse_regions
-from groundstation.config.geo import GeoOrigin
+from groundstation.config.areas import geo_origin, parse_domain, parse_regions
+from groundstation.config.geo import GeoOrigin, east_north_m
+from groundstation.config.geotiff import geotiff_raster
 from groundstation.config.mission import MissionConfig, parse_mission
 from groundstation.coverage.density import Density, GaussianMixture, Raster, Uniform
-from groundstation.coverage.domain import Domain, Polygon
+from groundstation.coverage.domain import Domain, Polygon, Rect
 from groundstation.coverage.engine import Camera, CoverageProblem, evaluate
 from groundstation.coverage.sensing import MODELS_WITH_REFERENCE, SENSING_MODELS
 from groundstation.safety.config import DEFAULTS as SAFETY_DEFAULTS
 from groundstation.safety.config import SafetyConfig, parse_safety
-from protocols.tables import ConfigError, Table, check_array
+from protocols.tables import ConfigError, Table, check_array, check_number
 
 DENSITY_KINDS = ("uniform", "gaussian_mixture", "raster", "polygons")
 
@@ -151,9 +152,29 @@ def density_from_table(
             raise ConfigError(t.field("weights"), "must not be all zero")
         t.finish()
         return GaussianMixture(domain, means, covariances, weights)
-    file = t.string("file")
+    path = base / t.string("file")
+    if path.suffix.lower() in (".tif", ".tiff"):
+        geo = origin or geo_origin(t, mission)
+        t.finish()
+        return geotiff_raster(path, t.field("file"), geo)
+    values = _raster(path, t.field("file"))
+    if not (t.has("corner") or t.has("cell_m")):
+        t.finish()
+        return Raster(domain.bbox, values)
+    # Geo-referenced: the south-west sample's latitude and longitude, square cells in metres,
+    # rows running north and columns east (the mission frame's axes).
+    corner = t.array("corner", (2,))
+    check_number(corner[0], t.field("corner") + "[0]", ge=-90.0, le=90.0)
+    check_number(corner[1], t.field("corner") + "[1]", ge=-180.0, le=180.0)
+    cell_m = t.number("cell_m", gt=0.0)
+    geo = origin or geo_origin(t, mission)
     t.finish()
-    return Raster(domain.bbox, _raster(base / file, t.field("file")))
+    x0, y0 = east_north_m(corner[:1], corner[1:], geo)[0] / geo.scale_m
+    rows, cols = values.shape
+    extent = Rect(
+        x0, x0 + (cols - 1) * cell_m / geo.scale_m, y0, y0 + (rows - 1) * cell_m / geo.scale_m
+    )
+    return Raster(extent, values, bounded=True)
 
 
 def _raster(path: Path, field: str) -> np.ndarray:

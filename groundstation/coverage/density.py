@@ -92,14 +92,19 @@ class GaussianMixture:
 
 @dataclass(frozen=True)
 class Raster:
-    """Bilinear interpolation of samples on a grid whose first and last points lie on the edges.
+    """Bilinear interpolation of samples on a grid whose first and last points lie on the edges
+    of `domain` (the grid's extent).
 
     `values[r, c]` is φ at (x_c, y_r) with x_c = linspace(x_min, x_max, ncols) and
     y_r = linspace(y_min, y_max, nrows): rows are y from low to high, columns x from low to high.
+    `bounded`: a geo-referenced grid, with an extent of its own; φ = 0 outside it (and Φ stays
+    its x-antiderivative there), and its edges are kinks for the engine. Otherwise the extent is
+    the domain's box and is never left.
     """
 
     domain: Rect
     values: np.ndarray  # (nrows, ncols), ≥ 0, both ≥ 2
+    bounded: bool = False
     _cum_rows: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -119,15 +124,33 @@ class Raster:
         r = np.minimum(fy.astype(int), nrows - 2)
         return r, c, fx - c, fy - r
 
+    @property
+    def kinks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        if not self.bounded:
+            return None
+        a, b = self.domain.segments()
+        return a, b, np.array([self.domain.y_min, self.domain.y_max])
+
+    def _rows_in(self, y: np.ndarray) -> np.ndarray | float:
+        """1 where y is within the grid's rows (or unbounded), else 0."""
+        if not self.bounded:
+            return 1.0
+        return ((y >= self.domain.y_min) & (y <= self.domain.y_max)).astype(float)
+
     def value(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        r, c, tx, ty = self._locate(np.asarray(x, float), np.asarray(y, float))
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        r, c, tx, ty = self._locate(x, y)
         v = self.values
         lo = v[r, c] + tx * (v[r, c + 1] - v[r, c])
         hi = v[r + 1, c] + tx * (v[r + 1, c + 1] - v[r + 1, c])
+        if self.bounded:
+            return (lo + ty * (hi - lo)) * self.domain.contains(np.stack([x, y], axis=-1))
         return lo + ty * (hi - lo)
 
     def cum_x(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        r, c, tx, ty = self._locate(np.asarray(x, float), np.asarray(y, float))
+        # _locate clips x to the extent: left of it Φ = 0, right of it the whole row's integral.
+        y = np.asarray(y, float)
+        r, c, tx, ty = self._locate(np.asarray(x, float), y)
         v, cum = self.values, self._cum_rows
         dx = self.domain.width / (v.shape[1] - 1)
 
@@ -137,7 +160,7 @@ class Raster:
             return cum[rr, c] + dx * tx * (a + 0.5 * tx * (b - a))
 
         lo, hi = row(r), row(r + 1)
-        return lo + ty * (hi - lo)
+        return (lo + ty * (hi - lo)) * self._rows_in(y)
 
     def value_and_cum_x(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self.value(x, y), self.cum_x(x, y)

@@ -100,24 +100,24 @@ class CoverageProblem:
     quadrature: Quadrature = field(default_factory=Quadrature)
     cameras: tuple[Camera, ...] = ()
 
-    def _rows(self, robots: np.ndarray | None, n: int) -> np.ndarray:
-        ids = np.arange(n) if robots is None else np.asarray(robots, dtype=np.intp).reshape(-1)
-        if len(ids) != n or (n and not (0 <= ids.min() and ids.max() < len(self.cameras))):
-            raise ValueError(f"robot ids {ids.tolist()} do not match {n} positions of a team of "
-                             f"{len(self.cameras)} cameras")  # fmt: skip
-        return ids
-
     def camera(self, robot: int | None) -> Camera:
-        """Robot `robot`'s camera; [sensing]'s for a robot without one of its own (or None)."""
+        """Robot `robot`'s camera; [sensing]'s for a robot without one of its own (None, or an
+        id the team does not have, e.g. a vehicle that did not say which robot it is)."""
         if self.cameras and robot is not None and 0 <= robot < len(self.cameras):
             return self.cameras[robot]
         return Camera(self.tan_theta, self.sensing)
+
+    def _cameras_of(self, n: int, robots: np.ndarray | None) -> list[Camera]:
+        ids = list(range(n)) if robots is None else np.asarray(robots).reshape(-1).tolist()
+        if len(ids) != n:
+            raise ValueError(f"{len(ids)} robot ids for {n} positions")
+        return [self.camera(int(i)) for i in ids]
 
     def tan_thetas(self, n: int, robots: np.ndarray | None = None) -> np.ndarray:
         """tan θ_i of n robots (N,)."""
         if not self.cameras:
             return np.full(n, self.tan_theta)
-        return np.array([self.cameras[i].tan_theta for i in self._rows(robots, n)])
+        return np.array([c.tan_theta for c in self._cameras_of(n, robots)])
 
     def radius(self, z: np.ndarray, robots: np.ndarray | None = None) -> np.ndarray:
         """Sensing radius r_i = z_i·tan θ_i."""
@@ -132,9 +132,8 @@ class CoverageProblem:
         if not self.cameras:
             s = self.sensing
             return s.prob(z), s.miss(z), s.prob_dz(z)
-        ids = self._rows(robots, len(z))
+        models = [c.model for c in self._cameras_of(len(z), robots)]
         out = np.empty((3, len(z)))
-        models = [self.cameras[i].model for i in ids]
         for model in dict.fromkeys(models):
             rows = np.array([m is model for m in models])
             zr = z[rows]

@@ -31,7 +31,7 @@ from groundstation.vehicles.autopilots import LaunchStep
 from groundstation.vehicles.lifecycle import Phase as LifePhase
 from protocols.bus import keys
 from protocols.bus.config import BusConfig
-from protocols.bus.payload import Flag, Phase, StampClock, VehicleState
+from protocols.bus.payload import ROBOT_UNKNOWN, Flag, Phase, StampClock, VehicleState
 from protocols.bus.query import command_file, target_sysid
 from protocols.bus.session import open_session
 
@@ -124,7 +124,7 @@ class ServiceBridge:
                 state = VehicleState(
                     sysid, self.boot_id, seq, self.stamps.unix_of(v.position_at),
                     vehicle_phase(service, sysid), (float(pos[0]), float(pos[1]), float(pos[2])),
-                    (ve, vn, -vd), flags, c,
+                    (ve, vn, -vd), flags, c, sup.robot_of.get(sysid, ROBOT_UNKNOWN),
                 )  # fmt: skip
                 self._publisher(session, sysid, pos).put(state.encode())
                 self.published += 1

@@ -1,10 +1,10 @@
 """Binary payloads of the distributed bus: fixed layout, little-endian, validated on decode.
 
-`VehicleState` (63 bytes):
+`VehicleState` (65 bytes):
 
     offset  size  field
     0       2     magic b"SW"
-    2       1     version (3)
+    2       1     version (4)
     3       1     phase (see `Phase`)
     4       1     flags (see `Flag`)
     5       2     sysid (u16)
@@ -18,6 +18,7 @@
     59      4     clearance_m (f32): how far the reported position may be off (the vehicle's
                   position uncertainty as the safety filter counts it, ≥ 0), so that a pair
                   keeps d_safe plus both clearances
+    63      2     robot (u16): the mission's robot it flies (its camera), ROBOT_UNKNOWN if none
 
 Anything else (wrong size, magic, version, a non-finite number, a phase or flag out of range)
 raises `PayloadError`, which receivers count and drop.
@@ -31,8 +32,9 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
 MAGIC = b"SW"
-VERSION = 3
-_STATE = struct.Struct("<2sBBBHIIq3d3ff")
+VERSION = 4  # 4: the robot id
+_STATE = struct.Struct("<2sBBBHIIq3d3ffH")
+ROBOT_UNKNOWN = 0xFFFF
 #: A clearance above this (m) is not a vehicle's position uncertainty.
 MAX_CLEARANCE_M = 1000.0
 
@@ -81,6 +83,7 @@ class VehicleState:
     vel_enu_mps: tuple[float, float, float]
     flags: Flag = Flag.NONE
     clearance_m: float = 0.0
+    robot: int = ROBOT_UNKNOWN
 
     def encode(self) -> bytes:
         return _STATE.pack(
@@ -95,13 +98,14 @@ class VehicleState:
             *self.pos_enu_m,
             *self.vel_enu_mps,
             self.clearance_m,
+            self.robot,
         )
 
     @classmethod
     def decode(cls, data: bytes) -> VehicleState:
         if len(data) != _STATE.size:
             raise PayloadError(f"state payload of {len(data)} bytes, expected {_STATE.size}")
-        magic, version, phase, flags, sysid, boot, seq, stamp, *numbers = _STATE.unpack(data)
+        magic, version, phase, flags, sysid, boot, seq, stamp, *numbers, robot = _STATE.unpack(data)
         if magic != MAGIC or version != VERSION:
             raise PayloadError(f"not a version-{VERSION} state payload")
         if phase not in Phase._value2member_map_:
@@ -124,6 +128,7 @@ class VehicleState:
             tuple(numbers[3:6]),
             Flag(flags),
             numbers[6],
+            robot,
         )
 
 
