@@ -51,8 +51,8 @@ def problem(density) -> CoverageProblem:
 CASES = {
     # Disks cut by several edges: one over the notch, one in the corner by the hut.
     "several_edges": np.array([[2.4, 1.2, 1.4], [3.6, 0.7, 0.8], [0.6, 2.5, 0.9]]),
-    # A circle through the reflex corner (2, 1.5).
-    "reflex_corner": np.array([[2.3, 1.9, 0.5 / TAN], [1.0, 1.9, 0.8]]),
+    # A circle through the reflex corner (2, 1.5), tangent to no region edge (H has a kink there).
+    "reflex_corner": np.array([[2.4, 1.8, 0.5 / TAN], [1.0, 1.9, 0.8]]),
     # A disk that wholly contains the lake, another overlapping it.
     "contains_hole": np.array([[0.85, 0.7, 0.9 / TAN], [1.6, 1.0, 0.7]]),
     # The hut's corners cut this circle's arc into several pieces, and the lake's.
@@ -78,6 +78,7 @@ def test_every_quantity_matches_the_slice_quadrature_reference(case: str, densit
             np.testing.assert_allclose(state.boundary_centroid[i], x[i, :2] + moment / mb,
                                        atol=1e-6)  # fmt: skip
     assert np.all(state.boundary_mass > 0)  # every case's circles cross the domain
+    np.testing.assert_allclose(state.gradient, _fd_gradient(prob, x), atol=2e-5)
 
 
 def test_the_hole_splits_the_arc_into_pieces_and_the_lake_lies_inside_a_disk() -> None:
