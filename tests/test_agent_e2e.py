@@ -49,7 +49,8 @@ from protocols.bus.session import open_session
 from sim_vehicle import Swarm, SwarmConfig
 
 # "flights": one at a time (the loadgroup note in pyproject.toml)
-pytestmark = [pytest.mark.slow, pytest.mark.asyncio, pytest.mark.xdist_group("flights")]
+pytestmark = [pytest.mark.slow, pytest.mark.solo, pytest.mark.asyncio,
+              pytest.mark.xdist_group("flights")]  # fmt: skip
 log = logging.getLogger(__name__)
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 SPEEDUP = 5.0
