@@ -15,8 +15,9 @@ demo: $(BIN)/groundstation
 
 # The console's browser tests drive Chromium from the distribution's packages (never a download).
 
-# Two passes: everything else two at a time, then the decentralised flights (marker "solo": five
-# agent processes each) alone, so that no other test competes with them for the two cores.
+# Two passes: everything else two at a time, then the tests marked "solo" (the decentralised
+# flights, five agent processes each, and the browser beside a flight) alone, so that no other
+# test competes with them for the two cores.
 test: $(BIN)/groundstation chromium
 	$(BIN)/python -m pytest -n 2 -q -m "not solo"
 	$(BIN)/python -m pytest -q -m solo

@@ -26,7 +26,8 @@ from groundstation.live.service import MissionService
 from groundstation.live.supervisor import SwarmPhase
 from sim_vehicle.server import Swarm
 
-pytestmark = [pytest.mark.slow, pytest.mark.asyncio, pytest.mark.xdist_group("flights")]
+pytestmark = [pytest.mark.slow, pytest.mark.solo, pytest.mark.asyncio,
+              pytest.mark.xdist_group("flights")]  # fmt: skip
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 TIMEOUT_MS = 30_000
 
