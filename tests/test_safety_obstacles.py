@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import nnls
 
@@ -65,6 +65,9 @@ vec = st.tuples(*[st.floats(-3.0, 3.0)] * 3).map(np.array)
 
 
 @settings(max_examples=150, deadline=None)
+# Found by hypothesis in CI (2026-12-19): r_k² underflowed to 0, so the disks did not "overlap".
+@example(x=np.zeros(3), p=np.array([0.0, 0.0, 2.0]), v=np.zeros(3), tau=0.0, r=0.0,
+         r_k=2.791996895540019e-210, dt=None, alpha="linear", accel=0.0)  # fmt: skip
 @given(
     x=vec, p=vec, v=vec, tau=st.floats(0.0, 2.0), r=st.floats(0.0, 1.0), r_k=st.floats(0.0, 1.0),
     dt=st.sampled_from([None, 0.02, 0.1]), alpha=st.sampled_from(["linear", "cubic"]),

@@ -136,7 +136,8 @@ def obstacle_terms(
     delta = positions[:, None, :] - predicted[None, :, :]
     planar2 = delta[..., 0] ** 2 + delta[..., 1] ** 2
     dist2 = planar2 + delta[..., 2] ** 2
-    near = (planar2 < (radii[:, None] + obstacles.radii[None, :]) ** 2) | (
+    # Disks overlap: on distances, not squares, which underflow for radii near 1e-160.
+    near = (np.sqrt(planar2) < radii[:, None] + obstacles.radii[None, :]) | (
         dist2 < reach[None, :] ** 2
     )
     ego, k = np.nonzero(near)
