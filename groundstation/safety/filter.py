@@ -35,7 +35,8 @@ Per robot result:
   c_i = 1e3·(v + ‖û_i‖), an exact penalty, so σ_i = 0 whenever the rows can be met and otherwise
   the robot leaves as fast as its limits allow, violating its collision rows (one σ_i for all of
   them) as little as possible. Speed, altitude and fence rows are never relaxed (they are always
-  feasible, `barriers`). Every other robot's QP is feasible at u = 0 (all its barriers are ≥ 0
+  feasible, `barriers`). A polygon's wall rows (`walls`) are single-robot rows like an
+  obstacle's: a robot found inside the fence's margin may take the slack while it leaves. Every other robot's QP is feasible at u = 0 (all its barriers are ≥ 0
   and no obstacle row asks it to move), so the problem always is. Status "infeasible" iff
   σ_i > 1e-6; `counters.obstacle_infeasible` counts those that had an obstacle row.
   Hover: if OSQP's result cannot be trusted for a robot (`qp`: no solved status, or neither a
