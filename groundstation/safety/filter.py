@@ -36,8 +36,9 @@ Per robot result:
   the robot leaves as fast as its limits allow, violating its collision rows (one σ_i for all of
   them) as little as possible. Speed, altitude and fence rows are never relaxed (they are always
   feasible, `barriers`). A polygon's wall rows (`walls`) are single-robot rows like an
-  obstacle's: a robot found inside the fence's margin may take the slack while it leaves. Every other robot's QP is feasible at u = 0 (all its barriers are ≥ 0
-  and no obstacle row asks it to move), so the problem always is. Status "infeasible" iff
+  obstacle's: a robot found inside the fence's margin may take the slack while it leaves. Every
+  other robot's QP is feasible at u = 0 (all its barriers are ≥ 0 and no obstacle row asks it to
+  move), so the problem always is. Status "infeasible" iff
   σ_i > 1e-6; `counters.obstacle_infeasible` counts those that had an obstacle row.
   Hover: if OSQP's result cannot be trusted for a robot (`qp`: no solved status, or neither a
   verified polish nor the tightest tolerance; or a row of it violated by more than 1e-6, or x not
