@@ -56,6 +56,7 @@ SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "paper-live.toml"
 SPEEDUP = 5.0
 BOOT_S = 2.0
 WALL_TIMEOUT_S = 120.0
+SCHEDULING_SLACK_WALL_S = 1.0
 COUNT = 5
 
 
@@ -489,8 +490,10 @@ async def _kill_first_agent_during_coverage(t: Team, after_s: float = 8.0) -> fl
     await t.until(dropped, "the killed agent dropped from the others' coverage")
     detected = _mission_time(t) - killed_at
     log.info("killed agent %d: a ghost to every other agent after %.2f s", dead, detected)
-    # stale_after_s, then at most one status period (1 s) until it shows, plus ticks
-    assert detected <= 1.0 + 1.0 + 0.5, detected
+    # stale_after_s, then at most one status period (1 s) until it shows, plus the processes'
+    # scheduling: on the 2-core CI machine, at SPEEDUP with six processes, that took up to 0.84 s
+    # of wall time (4.2 s of mission time, 2026-12-20), so it is allowed 1 s of wall time.
+    assert detected <= 1.0 + 1.0 + SCHEDULING_SLACK_WALL_S * SPEEDUP, detected
     for i in rest:
         assert t.procs[i].returncode is None  # the others go on
     return killed_at
