@@ -27,7 +27,17 @@ log = logging.getLogger(__name__)
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "hillside-search.toml"
 
 
-def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(tmp_path) -> None:
+# PX4 as SITL with SIH flew it: its velocity estimate off by a slowly varying 0.25 m/s per axis
+# (the vehicle flies that much off its command) and its home altitude jumping in flight. On SIH
+# the swarm held to the fence on its reports came 0.53 m inside a 2.5 m fence, until the wall rows
+# took each vehicle's clearance (2026-12-20).
+SIH = {"alt_jitter_m": 1.3, "velocity_bias_m_s": 0.25}
+
+
+@pytest.mark.parametrize(("flavour", "swarm_changes"), [("ardupilot", {}), ("px4", SIH)])
+def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(
+    tmp_path, flavour: str, swarm_changes: dict
+) -> None:
     scenario, mission, safety = load_live(SCENARIO)
     domain = scenario.problem.domain
     frame = MissionFrame(*mission.origin, mission.scale)
@@ -48,8 +58,8 @@ def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(t
     fence_m = 2.5
     safety = dataclasses.replace(safety, fence_margin=fence_m / mission.scale)
     changes = {"fence_margin": safety.fence_margin}
-    flight = asyncio.run(fly(tmp_path, scenario_path=SCENARIO, during=watch,
-                             safety_changes=changes))  # fmt: skip
+    flight = asyncio.run(fly(tmp_path, flavour=flavour, scenario_path=SCENARIO, during=watch,
+                             safety_changes=changes, swarm_changes=swarm_changes))  # fmt: skip
     assert flight.service.supervisor.phase is SwarmPhase.DONE
     xy = np.concatenate(samples)
     inside = domain.contains(xy)
@@ -58,9 +68,9 @@ def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(t
              "pair %.2f m", len(xy), closest, safety.fence_margin * mission.scale,
              flight.min_distance_m)  # fmt: skip
     assert inside.all(), xy[~inside]
-    # The barrier acts on reported positions; the vehicles' tracking lag may take them a little
-    # past the fence, never near the edge itself.
-    assert 0.5 * fence_m <= closest <= 1.2 * fence_m
+    # On the truth: each vehicle's clearance (≤ max_position_error_m) covers what its reports
+    # and its tracking miss; and the swarm presses on the fence (the optimum lies beyond it).
+    assert fence_m <= closest <= fence_m + mission.max_position_error_m
     assert flight.min_distance_m >= safety.d_safe * mission.scale
     # The live H against the offline optimum from the same start (mixed cameras and all).
     dt = 0.05

@@ -1,4 +1,5 @@
-"""Per-robot clearances (position uncertainty): pair (i, j) keeps d_safe + c_i + c_j.
+"""Per-robot clearances (position uncertainty): pair (i, j) keeps d_safe + c_i + c_j, and robot i
+keeps fence_margin + c_i from the fence.
 
 The filter's barriers act on reported positions; a robot whose report may be c_i off gets
 clearance c_i, so the true distance stays ≥ d_safe while every report is within its c.
@@ -10,9 +11,11 @@ import math
 
 import numpy as np
 import pytest
+from polygon_reference import edge_distance
 from test_safety_qp import crowding, spread
 
 from groundstation.coverage.domain import Rect
+from groundstation.coverage.polygons import polygon_domain
 from groundstation.safety import Obstacles, SafetyConfig, SafetyFilter
 
 DOMAIN = Rect(-1.5, 1.5, -1.2, 1.2)
@@ -102,3 +105,58 @@ def test_clearances_outside_what_the_filter_was_built_for_are_refused() -> None:
     for bad in ([0.0, 0.2], [-0.01, 0.0], [math.nan, 0.0], [0.0]):
         with pytest.raises(ValueError, match="clearance"):
             flt.filter(pos, u, radii, clearance=np.array(bad))
+
+
+def _edge_gap(domain, xy: np.ndarray) -> float:
+    """Distance from a point to the nearest edge of `domain` (a Rect's sides or a polygon's)."""
+    if isinstance(domain, Rect):
+        x, y = xy
+        return min(x - domain.x_min, domain.x_max - x, y - domain.y_min, domain.y_max - y)
+    return float(edge_distance(domain, xy[None])[0])
+
+
+# A slanted outer edge and a square keep-out zone, so that rows other than the axis-aligned
+# box sides are exercised.
+PEN = polygon_domain([[-1.5, -1.2], [1.5, -1.2], [1.0, 1.2], [-1.5, 1.2]],
+                     [[[-0.3, -0.3], [-0.3, 0.3], [0.3, 0.3], [0.3, -0.3]]])  # fmt: skip
+
+
+@pytest.mark.parametrize("mode", ["decentralized", "centralized", "off"])
+@pytest.mark.parametrize(
+    ("domain", "start", "push"),
+    [
+        (DOMAIN, [0.9, 0.2], [1.0, 0.0]),  # at the box's right side
+        (PEN, [0.5, 0.0], [1.0, 0.2]),  # at the slanted outer edge
+        (PEN, [-1.0, 0.1], [1.0, 0.0]),  # at the keep-out zone
+    ],
+)
+def test_the_fence_keeps_the_true_position_when_the_report_is_off_by_the_clearance(
+    mode: str, domain, start: list[float], push: list[float]
+) -> None:
+    """A robot driven at the fence whose report is c too far from it (the worst error its
+    clearance c covers): its true position stays ≥ fence_margin from the edge at every sample,
+    and comes within 1 mm of it; with no clearance the truth goes c past the fence."""
+    cfg = SafetyConfig(**{**CONFIG.__dict__, "mode": mode, "fence_margin": 0.1})
+    c = 0.06  # less than fence_margin, so that the truth stays inside D without clearance too
+
+    def closest(clearance: float) -> float:
+        flt = SafetyFilter(cfg, domain, period_s=DT, max_clearance=c)
+        true = np.array([[*start, 1.0]])
+        u_nom = np.array([[*push, 0.0]]) * 0.5 / np.linalg.norm(push)
+        nearest = np.inf
+        for _ in range(300):
+            # The report errs by c away from the nearest edge, the way the fence could not see.
+            gap = _edge_gap(domain, true[0, :2])
+            step = np.array([[1e-6, 0.0], [0.0, 1e-6]])
+            grad = np.array([_edge_gap(domain, true[0, :2] + s) - gap for s in step]) / 1e-6
+            report = true.copy()
+            report[0, :2] += c * grad / np.linalg.norm(grad)
+            u = flt.filter(report, u_nom, report[:, 2] * TAN,
+                           clearance=np.array([clearance])).u_safe  # fmt: skip
+            true = true + DT * u
+            nearest = min(nearest, _edge_gap(domain, true[0, :2]))
+        return nearest
+
+    cleared, plain = closest(c), closest(0.0)
+    assert cfg.fence_margin - 1e-9 <= cleared <= cfg.fence_margin + 1e-3, cleared
+    assert plain == pytest.approx(cfg.fence_margin - c, abs=1e-3)

@@ -130,7 +130,7 @@ def test_a_step_that_meets_every_wall_row_stays_outside_the_margin(seed: int) ->
     a, b = rng.uniform(-1, 1, (3, 2)), rng.uniform(-1, 1, (3, 2))
     alpha = ClassK("linear", 5.0, DT)
     x = np.column_stack([rng.uniform(-1.5, 1.5, (20, 2)), np.ones(20)])
-    terms = wall_terms(x, a, b, margin=0.1, alpha=alpha, reach=10.0, v=1.0)
+    terms = wall_terms(x, a, b, margin=0.1, alpha=alpha, reach=9.9, v=1.0)
     u = rng.uniform(-1, 1, (20, 3))
     ok = np.ones(20, dtype=bool)
     np.logical_and.at(ok, terms.ego, np.einsum("ij,ij->i", terms.normal, u[terms.ego])

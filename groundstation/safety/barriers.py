@@ -19,6 +19,9 @@ a regular polygon inscribed in the disk ‖u_xy‖ ≤ max_speed (an inner appro
 than max_speed, at least cos(π/sides)·max_speed in every direction). Outside the box (after a
 fault) the barrier bound asks for a return faster than allowed; it is clipped to what the speed
 limits allow, so the box rows alone are always feasible and a robot outside returns at full speed.
+A robot with clearance c_i (as in the pairs) keeps c_i more from each side of the geofence
+(x_lo + c_i, …), so that its true position stays inside while its report is within c_i of it.
+The altitude floor and ceiling take none: they limit the altitude the autopilot itself holds.
 
 Discrete time. With a sampling period dt (zero-order hold) a linear barrier moves exactly by
 dt·ḣ, and a pair barrier by 2dt·dᵀΔu + dt²‖Δu‖² ≥ 2dt·dᵀΔu. So capping α(h) at h/dt for h ≥ 0
@@ -223,10 +226,13 @@ def box_bounds(
     fence: Rect,
     alpha: ClassK,
     polygon: SpeedPolygon,
+    clearance: np.ndarray | None = None,
 ) -> BoxBounds:
-    """Bounds from altitude floor/ceiling, geofence and speed limits (see the module docstring)."""
+    """Bounds from altitude floor/ceiling, geofence and speed limits (see the module docstring);
+    clearance (N,): robot i keeps c_i more from the geofence (None: 0)."""
     n = len(positions)
     x, y, z = positions.T
+    inset = np.zeros(n) if clearance is None else clearance
     rows = len(polygon.normals)
     lo = np.empty((n, 1 + rows))
     hi = np.empty((n, 1 + rows))
@@ -236,18 +242,14 @@ def box_bounds(
     lo[:, 1:] = -polygon.inradius
     hi[:, 1:] = polygon.inradius
     s, r = polygon.square, polygon.inradius
+    x_lo, x_hi = fence.x_min + inset, fence.x_max - inset
+    y_lo, y_hi = fence.y_min + inset, fence.y_max - inset
     for col, coord, low, high in (
-        (1 + polygon.x_row, x, fence.x_min, fence.x_max),
-        (1 + polygon.y_row, y, fence.y_min, fence.y_max),
+        (1 + polygon.x_row, x, x_lo, x_hi),
+        (1 + polygon.y_row, y, y_lo, y_hi),
     ):
         lo[:, col] = np.maximum(-r, np.minimum(-alpha(coord - low), s))
         hi[:, col] = np.minimum(r, np.maximum(alpha(high - coord), -s))
-    outside = (
-        (z < config.z_min)
-        | (z > config.z_max)
-        | (x < fence.x_min)
-        | (x > fence.x_max)
-        | (y < fence.y_min)
-        | (y > fence.y_max)
-    )
+    outside = (z < config.z_min) | (z > config.z_max)
+    outside |= (x < x_lo) | (x > x_hi) | (y < y_lo) | (y > y_hi)
     return BoxBounds(lo, hi, outside)

@@ -53,8 +53,10 @@ keeps: d_safe, plus c_i + c_j for robots given clearances.
 
 Clearance. The barriers act on positions as the vehicles report them, so a robot whose report
 may be off by c_i (its position uncertainty) is given clearance c_i: pair (i, j) keeps
-d_safe + c_i + c_j, robot i keeps d_safe + c_i from an obstacle (plus the obstacle's margin).
-The true distance then stays ≥ d_safe while each report is within its c of the truth. The
+d_safe + c_i + c_j, robot i keeps d_safe + c_i from an obstacle (plus the obstacle's margin)
+and fence_margin + c_i from the fence (the box sides and the walls of a polygon domain). The
+true distance then stays ≥ d_safe, and the true position inside the fence, while each report is
+within its c of the truth. The
 filter is built for clearances up to `max_clearance`, which sizes its neighbour reach and r*.
 """
 
@@ -222,7 +224,8 @@ class SafetyFilter:
         positions (N, 3) domain units; u_nominal (N, 3) units/s; radii (N,) sensing radii;
         obstacles: vehicles to keep clear of that do not take our inputs (None: no obstacles);
         clearance (N,): each robot's extra distance in [0, max_clearance] (None: 0), so that
-        pair (i, j) keeps d_safe + c_i + c_j and obstacles d_safe + c_i plus their margin.
+        pair (i, j) keeps d_safe + c_i + c_j, obstacles d_safe + c_i plus their margin, and the
+        fence fence_margin + c_i.
         """
         pos, u_nom, radii = _check(positions, u_nominal, radii)
         extra = self._clearance(clearance, len(pos))
@@ -236,9 +239,9 @@ class SafetyFilter:
         obstacle = self._obstacle_terms(pos, radii, obstacles, barrier, extra)
         if n == 0:
             return self._result(u_nom.copy(), barrier, np.zeros(n, dtype=np.intp), np.zeros(n))
-        box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon)
+        box = box_bounds(pos, self.config, self.fence, self.alpha, self.polygon, extra)
         terms, obstacle = self._enforced(pos, terms, obstacle)
-        obstacle = self._with_walls(pos, obstacle)
+        obstacle = self._with_walls(pos, obstacle, extra)
         solo = _obstacle_rows(obstacle, box, self.config.max_speed)
         candidates = _candidates(n, terms, box, obstacle)
         if centralized:
@@ -276,15 +279,19 @@ class SafetyFilter:
         np.minimum.at(barrier, terms.ego, terms.h)
         return terms
 
-    def _with_walls(self, pos: np.ndarray, obstacle: ObstacleTerms | None) -> ObstacleTerms | None:
+    def _with_walls(
+        self, pos: np.ndarray, obstacle: ObstacleTerms | None, clearance: np.ndarray | None
+    ) -> ObstacleTerms | None:
         """The obstacle rows and the fence's wall rows (`walls`), whatever the mode: the fence
-        is always on. Walls do not lower the barrier: that is the collision margin."""
+        is always on, each robot at fence_margin plus its clearance. Walls do not lower the
+        barrier: that is the collision margin."""
         if self.walls is None:
             return obstacle
         c = self.config
+        margin = c.fence_margin if clearance is None else c.fence_margin + clearance
         walls = wall_terms(
-            pos, *self.walls, margin=c.fence_margin, alpha=self.alpha, v=self.v,
-            reach=c.fence_margin + 2.0 * self.v * c.horizon_s,
+            pos, *self.walls, margin=margin, alpha=self.alpha, v=self.v,
+            reach=2.0 * self.v * c.horizon_s,
         )  # fmt: skip
         if obstacle is None:
             return walls
@@ -338,8 +345,9 @@ class SafetyFilter:
         barrier = np.array([terms.h.min() if len(j) else np.inf])
         obstacle = self._obstacle_terms(pos[:1], radii[:1], obstacles, barrier, extra)
         terms, obstacle = self._enforced(pos, terms, obstacle)
-        obstacle = self._with_walls(pos[:1], obstacle)
-        box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon)
+        own = None if extra is None else extra[:1]
+        obstacle = self._with_walls(pos[:1], obstacle, own)
+        box = box_bounds(pos[:1], self.config, self.fence, self.alpha, self.polygon, own)
         rows = _split_rows(terms, self.v, box, self.config.max_speed)
         solo = _obstacle_rows(obstacle, box, self.config.max_speed)
         candidates = _candidates(1, terms, box, obstacle)

@@ -25,8 +25,13 @@ the QP stays feasible and no robot is trapped by the rows alone. A robot stops t
 its nominal velocity points into the corner, i.e. where the constrained gradient is zero: a
 Karush-Kuhn-Tucker point of H on the fence, as at any straight stretch of the fence.
 
-Near edges only: those within `reach` (m plus the distance the robot can cover in the
-horizon), the rest cannot bind before the next tick.
+Clearance. A robot whose reported position may be off by c_i (`filter`'s clearance, as for
+its pairs) keeps m = fence_margin + c_i, so that its true position keeps fence_margin. PX4
+SITL showed why: with SIH's velocity estimate off by 0.4 m/s, a vehicle held at fence_margin
+on its reports came 0.53 m closer to the edge while the drift compensation caught up.
+
+Near edges only: those within m plus the distance the robot can cover in the horizon; the
+rest cannot bind before the next tick.
 """
 
 from __future__ import annotations
@@ -48,27 +53,31 @@ def wall_terms(
     a: np.ndarray,
     b: np.ndarray,
     *,
-    margin: float,
+    margin: float | np.ndarray,
     alpha: ClassK,
     reach: float,
     v: float,
 ) -> ObstacleTerms:
     """The rows of every (robot, near segment) pair; `k` is the segment's index.
 
-    positions (N, 3) domain units; a, b (E, 2) the segments; v the robots' speed bound (the
-    bound is clipped at 4v like the obstacles', to keep the slack's QP well scaled).
+    positions (N, 3) domain units; a, b (E, 2) the segments; margin: the distance to keep, one
+    for all or (N,) one per robot; reach: rows for the segments closer than reach + margin_i;
+    v the robots' speed bound (the bound is clipped at 4v like the obstacles', to keep the
+    slack's QP well scaled).
     """
     xy = positions[:, :2]
+    m = np.broadcast_to(np.asarray(margin, dtype=float), (len(xy),))
     d = b - a
     dd = np.maximum(np.sum(d * d, axis=1), 1e-300)
     f = xy[:, None, :] - a[None, :, :]  # (N, E, 2)
     t = np.clip(np.einsum("nek,ek->ne", f, d) / dd, 0.0, 1.0)
     gap = f - t[..., None] * d[None]  # x − p_e
     dist2 = np.sum(gap * gap, axis=-1)
-    ego, k = np.nonzero(dist2 < reach * reach)
+    ego, k = np.nonzero(dist2 < ((reach + m) ** 2)[:, None])
     g = gap[ego, k]
     dist = np.sqrt(dist2[ego, k])
-    floor = COINCIDENT * max(margin, 1e-9)
+    margin = m[ego]
+    floor = COINCIDENT * np.maximum(margin, 1e-9)
     apart = dist > floor
     safe_dist = np.where(apart, dist, floor)
     # On the edge itself (a fault: h < 0 anyway) the inward normal of the edge is the way back.
