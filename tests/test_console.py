@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import aiohttp
+import numpy as np
 import pytest
 from flights import SCENARIO
 
@@ -28,6 +29,7 @@ from groundstation.config.web import WebConfig
 from groundstation.console.access import Access
 from groundstation.console.bus import BusSource
 from groundstation.console.replay import ReplaySource
+from groundstation.console.scene import scene
 from groundstation.console.server import READ_ONLY, ConsoleServer
 from groundstation.console.start import start_console, web_config
 from protocols.bus import keys
@@ -359,3 +361,26 @@ def test_the_outbox_drops_the_oldest_and_the_rate_limit_refills() -> None:
     assert all(limit.allow(0.0) for _ in range(20))
     assert not limit.allow(0.0)
     assert [limit.allow(1.0) for _ in range(6)] == [True] * 5 + [False]  # 5 back after 1 s
+
+
+def test_a_polygon_scene_carries_its_rings_and_blanks_the_map_outside_the_area() -> None:
+    """The hillside search: the outline and the pond as rings, the heat map −1 exactly at the
+    grid points outside the area or in the pond, the density scaled to [0, 1] inside."""
+    path = Path(__file__).resolve().parents[1] / "scenarios" / "hillside-search.toml"
+    scenario, mission, safety = load_live(path)
+    domain = scenario.problem.domain
+    msg = scene(scenario, mission.scale, safety, "live")
+    assert len(msg["rings"]) == 1 + len(domain.holes)
+    for ring, want in zip(msg["rings"], domain.rings, strict=True):
+        np.testing.assert_allclose(ring, want, atol=1e-6)
+    rows, cols = msg["grid"]["rows"], msg["grid"]["cols"]
+    values = np.array(msg["grid"]["values"]).reshape(rows, cols)
+    x0, x1, y0, y1 = msg["domain"]
+    gx, gy = np.meshgrid(np.linspace(x0, x1, cols), np.linspace(y0, y1, rows))
+    inside = domain.contains(np.column_stack([gx.ravel(), gy.ravel()])).reshape(rows, cols)
+    assert 0.3 < inside.mean() < 0.95  # a real cut-out, not the bounding box
+    assert np.all(values[~inside] == -1.0)
+    assert values[inside].min() >= 0.0
+    assert values[inside].max() == 1.0
+    assert msg["density_version"] == 0
+    json.dumps(msg)  # what the server sends

@@ -72,7 +72,11 @@ def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(
     # and its tracking miss; and the swarm presses on the fence (the optimum lies beyond it).
     assert fence_m <= closest <= fence_m + mission.max_position_error_m
     assert flight.min_distance_m >= safety.d_safe * mission.scale
-    # The live H against the offline optimum from the same start (mixed cameras and all).
+    # The live end is an optimum: the offline flow (eq. 9 through the filter) from where the swarm
+    # stopped gains almost nothing. H has several local maxima here (1.221 and 1.267 from the
+    # scenario's starts), and which one the swarm reaches depends on how it tracks its commands
+    # (PX4's velocity bias) and on where staging stopped (a start may lie inside the live fence:
+    # fence_margin plus the tracking margin and the clearance); both are close to the best.
     dt = 0.05
     flt = SafetyFilter(safety, domain, period_s=dt)
     problem = scenario.problem
@@ -80,11 +84,20 @@ def test_the_hillside_search_stays_in_its_fence_and_reaches_the_offline_result(
     def velocity(x: np.ndarray, u: np.ndarray) -> FilteredVelocity:
         return FilteredVelocity(flt.filter(x, u, problem.radius(x[:, 2])).u_safe)
 
-    offline = simulate(problem, scenario.positions, duration=90.0, dt=dt, velocity_filter=velocity)
     with (tmp_path / "run" / "metrics.csv").open() as f:
-        H_live = [float(r["H"]) for r in csv.DictReader(f) if r["mode"] == "cover"][-1]
-    log.info("H live %.6f, offline %.6f", H_live, offline.H[-1])
-    assert abs(H_live - offline.H[-1]) <= 0.03 * offline.H[-1]
+        cover = [r for r in csv.DictReader(f) if r["mode"] == "cover"]
+    ended, H_live = float(cover[-1]["t"]), float(cover[-1]["H"])
+    with (tmp_path / "run" / "setpoints.csv").open() as f:
+        last = {int(r["robot"]): [float(r[c]) for c in "xyz"]
+                for r in csv.DictReader(f) if float(r["t"]) == ended}  # fmt: skip
+    assert sorted(last) == list(range(len(scenario.positions)))
+    end = np.array([last[k] for k in sorted(last)])
+    onward = simulate(problem, end, duration=60.0, dt=dt, velocity_filter=velocity)
+    best = simulate(problem, scenario.positions, duration=90.0, dt=dt, velocity_filter=velocity)
+    log.info("H live %.6f; offline onward from there %.6f; offline from the starts %.6f", H_live,
+             onward.H[-1], best.H[-1])  # fmt: skip
+    assert onward.H[-1] <= 1.01 * H_live
+    assert H_live >= 0.95 * best.H[-1]
     coverage_png, _ = plot_run(tmp_path / "run")
     assert coverage_png.stat().st_size > 10_000
-    assert evaluate(problem, offline.positions[-1]).H == pytest.approx(offline.H[-1])
+    assert evaluate(problem, best.positions[-1]).H == pytest.approx(best.H[-1])

@@ -8,15 +8,22 @@ from __future__ import annotations
 import asyncio
 import csv
 import dataclasses
+import json
 import logging
 from pathlib import Path
 
+import aiohttp
 import numpy as np
 import pytest
 from flights import SPEEDUP, fly, mission_phase
+from test_console import receive
 
 from groundstation.config.density_file import load_density
 from groundstation.config.live import load_live
+from groundstation.console.access import Access
+from groundstation.console.live import LiveSource
+from groundstation.console.replay import ReplaySource
+from groundstation.console.server import ConsoleServer
 from groundstation.coverage.engine import evaluate
 from groundstation.live.figures import plot_run
 from groundstation.live.supervisor import SwarmPhase
@@ -35,22 +42,50 @@ weights = [1.0]
 """
 
 
+async def _replay_client_sees_the_switch(replay: ReplaySource, switch_t: float) -> None:
+    console = ConsoleServer(replay, Access("a-token-of-sixteen+"))
+    await console.start()
+    try:
+        async with (
+            aiohttp.ClientSession() as http,
+            http.ws_connect(f"http://127.0.0.1:{console.port}/ws") as ws,
+        ):
+            assert (await receive(ws, "scene"))["density_version"] == 0
+            await ws.send_str(json.dumps({"type": "replay", "action": "seek", "value": switch_t}))
+            assert (await receive(ws, "scene"))["density_version"] == 1
+    finally:
+        await console.close()
+
+
 def test_density_change_in_flight(tmp_path: Path) -> None:
     good, bad = tmp_path / "clue.toml", tmp_path / "broken.toml"
     good.write_text(NEW)
     bad.write_text(NEW.replace("weights = [1.0]", "weights = [-1.0]"))
     answers: dict[str, str] = {}
     switch: dict[str, object] = {}
+    scenes: list[dict] = []
 
     async def operator(_swarm, service) -> None:
-        await mission_phase(service, SwarmPhase.COVERING, 30.0)
-        await asyncio.sleep(8.0 / SPEEDUP)  # 8 mission seconds into the coverage
-        answers["bad"] = service.operator(f"density {bad}")
-        answers["missing"] = service.operator(f"density {tmp_path / 'none.geojson'}")
-        tick = service.last_tick
-        switch["t"] = service.clock.now()
-        switch["positions"] = tick.pos_domain.copy()
-        answers["good"] = service.operator(f"density {good}")
+        console = ConsoleServer(LiveSource(service), Access("a-token-of-sixteen+"))
+        await console.start()
+        try:
+            async with (
+                aiohttp.ClientSession() as http,
+                http.ws_connect(f"http://127.0.0.1:{console.port}/ws") as ws,
+            ):
+                scenes.append(await receive(ws, "scene"))
+                await mission_phase(service, SwarmPhase.COVERING, 30.0)
+                await asyncio.sleep(8.0 / SPEEDUP)  # 8 mission seconds into the coverage
+                answers["bad"] = service.operator(f"density {bad}")
+                answers["missing"] = service.operator(f"density {tmp_path / 'none.geojson'}")
+                tick = service.last_tick
+                switch["t"] = service.clock.now()
+                switch["positions"] = tick.pos_domain.copy()
+                answers["good"] = service.operator(f"density {good}")
+                # A console that is open sees the new density's map.
+                scenes.append(await receive(ws, "scene", timeout=10.0))
+        finally:
+            await console.close()
 
     flight = asyncio.run(fly(tmp_path, during=operator))
     service = flight.service
@@ -104,6 +139,18 @@ def test_density_change_in_flight(tmp_path: Path) -> None:
     log.info("H live %.6f, offline from the switch %.6f", Ha[-1], offline.H[-1])
     assert abs(Ha[-1] - offline.H[-1]) <= 0.03 * offline.H[-1]
     assert flight.min_distance_m >= safety.d_safe * 10.0
+    # The console's scene was sent again with the new density (one change: one new scene).
+    first, second = scenes
+    assert (first["density_version"], second["density_version"]) == (0, 1)
+    assert second["H_max"] == pytest.approx(h_max[after][0])
+    grid = np.array(second["grid"]["values"]).reshape(second["grid"]["rows"], -1)
+    assert grid.max() == 1.0
+    assert np.abs(grid - np.array(first["grid"]["values"]).reshape(grid.shape)).max() > 0.5
+    # A replay of the run folder shows each density from its switch on, also to a client.
+    replay = ReplaySource(tmp_path / "run")
+    assert replay.scene(float(t[before][-1]))["density_version"] == 0
+    assert replay.scene(float(t[after][0]))["grid"] == second["grid"]
+    asyncio.run(_replay_client_sees_the_switch(replay, float(t[after][0])))
     # The figures draw the density flown last (the run folder's copy) and mark the change.
     assert (tmp_path / "run" / "density-1.toml").read_text() == NEW
     coverage_png, metrics_png = plot_run(tmp_path / "run")

@@ -32,14 +32,14 @@ vehicle is held at zero velocity (never driven from stale data), as in the centr
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
 from groundstation.agent.neighbours import COVERAGE_PHASES, GROUND_PHASES, NeighbourView, in_phases
 from groundstation.config.agent import AgentConfig
 from groundstation.coverage.engine import CoverageProblem, evaluate
-from groundstation.safety import FilterStatus, SafetyConfig, SafetyFilter
+from groundstation.safety import FilterStatus, SafetyConfig, SafetyFilter, widened
 from groundstation.safety.barriers import speed_bound
 from groundstation.vehicles.control import STAGE_GAIN, Z_EVAL_FLOOR, Mode, command_vel_ned
 from groundstation.vehicles.frames import MissionFrame
@@ -79,14 +79,14 @@ class AgentController:
         max_error_m: float = 0.0,
         robot: int = 0,
     ) -> None:
-        """``margin_m``: kept beyond d_safe, as the central loop's tracking margin;
+        """``margin_m``: kept beyond d_safe and fence_margin, as the central loop's tracking margin;
         ``max_error_m``: the largest clearance counted (metres; the mission's maximum position
         uncertainty); ``robot``: its robot id, for its camera (its neighbours' come with their
         states)."""
         self.problem = problem
         self.robot = robot
         self.frame = frame
-        filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
+        filter_config = widened(safety, margin_m / frame.scale_m)
         self.max_clearance = max_error_m / frame.scale_m
         self.filter = SafetyFilter(
             filter_config, problem.domain, period_s=period_s, max_clearance=self.max_clearance

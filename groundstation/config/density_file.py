@@ -56,3 +56,15 @@ def load_density(path: Path, scenario: Scenario) -> Density:
     if not evaluate(trial, np.zeros((0, 3))).H_max > 0.0:
         raise ConfigError(str(path), "is zero everywhere in the mission's domain")
     return density
+
+
+def flown_density(run_dir: Path, scenario: Scenario, version: int) -> Density | None:
+    """The density of `version` (1, 2, …) in a run folder: its copy `density-N.*`, which the
+    live service keeps of each file flown; None if there is none or it no longer loads (a
+    .toml naming files beside its original)."""
+    for copy in sorted(run_dir.glob(f"density-{version}.*")):
+        try:
+            return load_density(copy, scenario)
+        except ConfigError:
+            return None
+    return None

@@ -11,7 +11,8 @@
     autostart = true               # false: wait for the operator's `start`
     on_failure = "continue"        # a vehicle that cannot launch: "continue" without it, or "abort"
     min_vehicles = 1               # fewer vehicles able to fly: abort
-    tracking_margin_m = 0.2        # the live filter keeps d_safe + this (vehicles lag commands)
+    tracking_margin_m = 0.2        # the live filter keeps d_safe + this, and fence_margin + this
+                                   # (vehicles lag commands)
     position_error_floor_m = 0.1   # each vehicle's position uncertainty counts at least this ...
     max_position_error_m = 1.0     # ... and at most this: a vehicle reporting more (1 sigma, 3-D)
                                    # is not launched, and is held in the air; one reporting none

@@ -86,7 +86,8 @@ class BusSource:
                                 f"vehicle {state.sysid}: {state.phase.name.lower()}"))  # fmt: skip
         self._states[state.sysid] = (state, at)
 
-    def scene(self) -> dict:
+    def scene(self, t: float | None = None) -> dict:  # t is for replays
+        del t
         return self._scene
 
     def history(self) -> dict:

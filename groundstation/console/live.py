@@ -64,9 +64,18 @@ class LiveSource:
         self.service = service
         self.events = service.events
         self._series: list[list] = []
-        self._scene = scene(service.scenario, service.config.scale, service.safety, self.kind)
+        self._scene = self._build_scene()
 
-    def scene(self) -> dict:
+    def _build_scene(self) -> dict:
+        svc = self.service
+        return scene(svc.scenario, svc.config.scale, svc.safety, self.kind, svc.density_version)
+
+    def scene(self, t: float | None = None) -> dict:
+        """The scene of the density flown now (t is for replays): rebuilt after each
+        `density FILE`."""
+        del t
+        if self._scene["density_version"] != self.service.density_version:
+            self._scene = self._build_scene()
         return self._scene
 
     def history(self) -> dict:

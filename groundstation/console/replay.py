@@ -2,7 +2,8 @@
 
 Reads `scenario.toml` (with its [mission]), `states.csv`, `metrics.csv` and `events.log`; a
 folder that lacks one, or whose columns are not this version's, is refused with a ConfigError
-naming the file. A frame at time t shows each vehicle's last `states.csv` row at or before t.
+naming the file. A frame at time t shows each vehicle's last `states.csv` row at or before t,
+and the scene at t the density flown then (each `density FILE`'s copy in the folder).
 """
 
 from __future__ import annotations
@@ -11,10 +12,12 @@ import bisect
 import csv
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from groundstation.config.density_file import flown_density
 from groundstation.config.scenario import Scenario, load_scenario
 from groundstation.console.live import closest_pair, json_number
 from groundstation.console.scene import scene
@@ -92,7 +95,7 @@ class ReplaySource:
         firsts = [times[0] for times, _ in self._by_vehicle.values()]
         lasts = [times[-1] for times, _ in self._by_vehicle.values()]
         self.span = (min(self._m_t[0], *firsts), max(self._m_t[-1], *lasts))
-        self._scene = scene(self.scenario, self.scale_m, self.scenario.safety, self.kind)
+        self._scenes = self._density_scenes(metrics)
         self._series = self._chart_series()
 
     @staticmethod
@@ -104,8 +107,30 @@ class ReplaySource:
             raise ConfigError(str(path), "has no [mission] (not a live run's scenario)")
         return scenario
 
-    def scene(self) -> dict:
-        return self._scene
+    def _density_scenes(self, metrics: list[dict[str, str]]) -> list[tuple[float, dict]]:
+        """(from when, scene) of each density flown: the scenario's, then each `density FILE`
+        the run folder kept a copy of (`density-N.*`), from its first row in metrics.csv."""
+        safety = self.scenario.safety
+        scenes = [(-math.inf, scene(self.scenario, self.scale_m, safety, self.kind))]
+        shown = 0
+        for t, row in zip(self._m_t, metrics, strict=True):
+            version = int(row.get("density") or 0)
+            if version == shown:
+                continue
+            shown = version
+            density = flown_density(self.run_dir, self.scenario, version)
+            if density is None:
+                continue
+            flown = replace(self.scenario, problem=replace(self.scenario.problem, density=density))
+            scenes.append((t, scene(flown, self.scale_m, safety, self.kind, version)))
+        return scenes
+
+    def scene(self, t: float | None = None) -> dict:
+        """The scene at time t (None: the first): the density flown then."""
+        if t is None:
+            return self._scenes[0][1]
+        k = bisect.bisect_right([start for start, _ in self._scenes], t) - 1
+        return self._scenes[max(k, 0)][1]
 
     def history(self) -> dict:
         return {"type": "history", "series": self._series, "events": self.events,

@@ -51,7 +51,7 @@ class Source(Protocol):
     kind: str  # "live", "bus" (frames as they happen) or "replay" (a playhead per client)
     events: list[tuple[float, str]]  # append-only
 
-    def scene(self) -> dict: ...
+    def scene(self, t: float | None = None) -> dict: ...  # t: a replay's playhead
     def history(self) -> dict: ...
     def frame(self, t: float | None = None) -> dict: ...
     def command(self, text: str) -> str: ...
@@ -67,12 +67,15 @@ class Feed(Source, Protocol):
 class _Client:
     ws: web.WebSocketResponse
     operator: bool
+    token_refused: bool = False
+    scenes_sent: int = 0  # of the server's scene changes
     outbox: Outbox = field(default_factory=Outbox)
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     limit: RateLimit = field(default_factory=RateLimit)
     events_sent: int = 0
-    # replay: this client's playhead
+    # replay: this client's playhead, and the scene it was sent last
     t: float = 0.0
+    scene: dict | None = None
     playing: bool = True
     speed: float = 1.0
 
@@ -93,7 +96,9 @@ class ConsoleServer:
         self.clients: set[_Client] = set()
         self.disconnected: dict[str, int] = {}  # reason -> count
         self.frames_built = 0
-        self._scene = json.dumps(source.scene())
+        self._scene_dict = source.scene()
+        self._scene = json.dumps(self._scene_dict)
+        self.scene_changes = 0  # a new density: the scene is sent again to every client
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task] = []
 
@@ -152,16 +157,14 @@ class ConsoleServer:
         token = request.query.get("token")
         ws = web.WebSocketResponse(max_msg_size=MAX_MESSAGE_BYTES, heartbeat=10.0)
         await ws.prepare(request)
-        client = _Client(ws, operator=self.access.allows(token))
-        scene = json.loads(self._scene) | {
-            "operator": client.operator,
-            "token_refused": bool(token) and not client.operator,
-        }
+        operator = self.access.allows(token)
+        client = _Client(ws, operator, token_refused=bool(token) and not operator,
+                         scenes_sent=self.scene_changes)  # fmt: skip
         history = self.source.history()
         if self.source.kind == "replay":
             client.t = history["span"][0]
         client.events_sent = len(history.get("events", []))
-        await ws.send_str(json.dumps(scene))
+        await ws.send_str(self._client_scene(client))
         await ws.send_str(json.dumps(history))
         self.clients.add(client)
         sender = asyncio.create_task(
@@ -185,6 +188,11 @@ class ConsoleServer:
             self.clients.discard(client)
             log.info("console: a client left (%d frames dropped for it)", client.outbox.dropped)
         return ws
+
+    def _client_scene(self, client: _Client, scene: dict | None = None) -> str:
+        """The scene (None: the current one) with what this client may do."""
+        access = {"operator": client.operator, "token_refused": client.token_refused}
+        return json.dumps((scene or self._scene_dict) | access)
 
     async def _handle(self, client: _Client, msg: dict) -> None:
         if msg["type"] == "command":
@@ -236,16 +244,25 @@ class ConsoleServer:
             # Built with no client too: the frames feed the history a late client's charts get.
             text = json.dumps(self.source.frame())
             self.frames_built += 1
+            scene = self.source.scene()
+            if scene is not self._scene_dict:
+                self._scene_dict, self._scene = scene, json.dumps(scene)
+                self.scene_changes += 1
             for client in self.clients:
                 client.outbox.put(text)
                 client.wake.set()
 
     async def _send(self, client: _Client) -> None:
-        """One client's sender: new events first (never dropped), then its queued frames."""
+        """One client's sender: a new scene and new events first (never dropped), then its
+        queued frames."""
         try:
             while True:
                 await client.wake.wait()
                 client.wake.clear()
+                if client.scenes_sent < self.scene_changes:
+                    client.scenes_sent = self.scene_changes
+                    await asyncio.wait_for(client.ws.send_str(self._client_scene(client)),
+                                           SEND_TIMEOUT_S)  # fmt: skip
                 events = self.source.events
                 if client.events_sent < len(events):
                     batch = events[client.events_sent :]
@@ -269,6 +286,11 @@ class ConsoleServer:
                     client.t = min(client.t + (now - last) * client.speed, t1)
                     client.playing = client.t < t1
                 last = now
+                scene = self.source.scene(client.t)
+                if client.scene is not None and scene is not client.scene:
+                    text = self._client_scene(client, scene)
+                    await asyncio.wait_for(client.ws.send_str(text), SEND_TIMEOUT_S)
+                client.scene = scene
                 frame = self.source.frame(client.t) | {"playing": client.playing,
                                                        "speed": client.speed}  # fmt: skip
                 await asyncio.wait_for(client.ws.send_str(json.dumps(frame)), SEND_TIMEOUT_S)

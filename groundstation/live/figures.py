@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.config.density_file import load_density
+from groundstation.config.density_file import flown_density
 from groundstation.config.scenario import load_scenario
 from groundstation.coverage.engine import evaluate
 from groundstation.offline.figures import Panel, density_image, save_coverage_png, save_metrics_png
@@ -37,18 +37,6 @@ def _fill(track: np.ndarray) -> np.ndarray:
         if np.isnan(out[k, 0]):
             out[k] = out[k + 1]
     return out
-
-
-def _latest_density(run_dir: Path, scenario, version: int):
-    """The problem with the density the operator gave last (its copy `density-N.*` in the run
-    folder); None if that copy does not load (e.g. a .toml naming files beside its original)."""
-    for copy in sorted(run_dir.glob(f"density-{version}.*")):
-        try:
-            density = load_density(copy, scenario)
-        except ConfigError:
-            return None
-        return dataclasses.replace(scenario.problem, density=density)
-    return None
 
 
 def plot_run(run_dir: Path) -> tuple[Path, Path]:
@@ -81,8 +69,9 @@ def plot_run(run_dir: Path) -> tuple[Path, Path]:
     versions = np.array([int(r.get("density") or 0) for r in metrics])
     marks = [float(t[k]) for k in np.flatnonzero(np.diff(versions)) + 1]
     h_max_t = np.array([float(r.get("H_max") or H_max) for r in metrics])
-    if versions[-1] > 0:
-        problem = _latest_density(run_dir, scenario, int(versions[-1])) or problem
+    latest = flown_density(run_dir, scenario, int(versions[-1])) if versions[-1] > 0 else None
+    if latest is not None:
+        problem = dataclasses.replace(problem, density=latest)
     extent, image = density_image(problem.domain, problem.density)
     coverage_png = run_dir / "coverage.png"
     metrics_png = run_dir / "metrics.png"

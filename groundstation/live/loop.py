@@ -26,7 +26,8 @@ error along the pair's line has a standard deviation of √((σ_i² + σ_j²)/3)
 about 2.4 of those for equal σ. s_i is the spread of its drift (`position_track`: how far the
 motion its positions show strays from what its velocity reports explain, after compensation)
 and a the barrier gain: a linear barrier held against an uncommanded approach at speed δ gives
-way by about δ/a before it holds. The filter keeps pair (i, j) at d_safe + margin_m + c_i + c_j.
+way by about δ/a before it holds. The filter keeps pair (i, j) at d_safe + margin_m + c_i + c_j,
+and robot i at fence_margin + margin_m + c_i from the fence.
 Drift: the apparent velocity a vehicle's velocity reports do not explain (PX4 SITL: 0.25 m/s
 typical) is what it moves by beyond its command, since the autopilot flies its velocity estimate
 to the setpoint. Dead reckoning and obstacle predictions use the velocity plus the drift, and the
@@ -43,13 +44,13 @@ if it is inside d_safe. Nothing non-finite leaves: such a row becomes zero veloc
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from groundstation.coverage.engine import CoverageProblem, evaluate
-from groundstation.safety import Obstacles, SafetyConfig, SafetyFilter
+from groundstation.safety import Obstacles, SafetyConfig, SafetyFilter, widened
 from groundstation.vehicles.control import (
     STAGE_GAIN,
     Z_EVAL_FLOOR,
@@ -99,18 +100,19 @@ class ControlLoop:
         error_floor_m: float = 0.0,
         max_error_m: float | None = None,
     ) -> None:
-        """``margin_m``: kept beyond d_safe. The filter's barrier assumes ẋ = u exactly; a real
-        multicopter follows a velocity command with a lag (first-order response, acceleration
-        limits) and is seen through telemetry that is up to a period old, so near the barrier
-        it overshoots by a few centimetres. The margin absorbs that. ``error_floor_m`` and
-        ``max_error_m``: the least and the most position uncertainty a vehicle's clearance
-        counts (see the module docstring); None: uncertainty is not counted (clearance 0)."""
+        """``margin_m``: kept beyond d_safe and fence_margin (`safety.widened`). The filter's
+        barrier assumes ẋ = u exactly; a real multicopter follows a velocity command with a lag
+        (first-order response, acceleration limits) and is seen through telemetry that is up to
+        a period old, so near the barrier it overshoots by a few centimetres. The margin absorbs
+        that. ``error_floor_m`` and ``max_error_m``: the least and the most position uncertainty
+        a vehicle's clearance counts (see the module docstring); None: uncertainty is not
+        counted (clearance 0)."""
         self.problem = problem
         self.safety = safety
         self.frame = frame
         self.error_floor_m = error_floor_m
         self.max_error_m = max_error_m
-        filter_config = replace(safety, d_safe=safety.d_safe + margin_m / frame.scale_m)
+        filter_config = widened(safety, margin_m / frame.scale_m)
         self.filter = SafetyFilter(
             filter_config, problem.domain, period_s=period_s,
             max_clearance=(max_error_m or 0.0) / frame.scale_m,

@@ -6,7 +6,7 @@ not take our inputs, `active_set` for eq. 13's per-robot QPs solved without OSQP
 the OSQP problem.
 """
 
-from groundstation.safety.config import DEFAULTS, SafetyConfig, parse_safety
+from groundstation.safety.config import DEFAULTS, SafetyConfig, parse_safety, widened
 from groundstation.safety.filter import FilterCounters, FilterResult, FilterStatus, SafetyFilter
 from groundstation.safety.obstacles import Obstacles
 
@@ -19,4 +19,5 @@ __all__ = [
     "SafetyConfig",
     "SafetyFilter",
     "parse_safety",
+    "widened",
 ]

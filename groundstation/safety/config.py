@@ -30,7 +30,7 @@ fields); they keep the filter on and every limit finite:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 from groundstation.coverage.domain import Rect
 from protocols.tables import ConfigError, Table, check_number
@@ -91,6 +91,14 @@ class SafetyConfig:
 
 
 DEFAULTS = SafetyConfig()
+
+
+def widened(config: SafetyConfig, margin: float) -> SafetyConfig:
+    """What a live filter enforces: d_safe and fence_margin each ``margin`` (units) wider. A real
+    vehicle lags its command and is seen through telemetry up to a period old, so it overshoots a
+    barrier it follows a little, a pair's and the fence's alike (`[mission] tracking_margin_m`)."""
+    return replace(config, d_safe=config.d_safe + margin,
+                   fence_margin=config.fence_margin + margin)  # fmt: skip
 
 
 def lag_bound(velocity_lag_s: float) -> float:

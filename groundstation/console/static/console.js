@@ -38,12 +38,21 @@ function drawScene(scene) {
   svg.replaceChildren();
   el("image", { href: heatMap(scene), x: sx(x0), y: sy(y1), width: (x1 - x0) * unitPx,
     height: (y1 - y0) * unitPx, preserveAspectRatio: "none" }, svg);
-  const [f0, f1, g0, g1] = scene.fence;
-  el("rect", { x: sx(f0), y: sy(g1), width: (f1 - f0) * unitPx, height: (g1 - g0) * unitPx,
-    fill: "none", stroke: "#fff", "stroke-dasharray": "6 4", "stroke-opacity": 0.6 }, svg);
+  if (scene.rings) {
+    // A polygon area: its outline, and each keep-out zone (the later rings) greyed out.
+    scene.rings.forEach((ring, k) => el("polygon", {
+      class: k ? "keep-out" : "area",
+      points: ring.map(([x, y]) => `${sx(x).toFixed(1)},${sy(y).toFixed(1)}`).join(" "),
+      fill: k ? "#555" : "none", "fill-opacity": 0.8, stroke: "#fff", "stroke-width": 1.5 }, svg));
+  } else {
+    const [f0, f1, g0, g1] = scene.fence;
+    el("rect", { x: sx(f0), y: sy(g1), width: (f1 - f0) * unitPx, height: (g1 - g0) * unitPx,
+      fill: "none", stroke: "#fff", "stroke-dasharray": "6 4", "stroke-opacity": 0.6 }, svg);
+  }
   drawAxes(svg, scene);
   // Disks under trails under markers, so that no vehicle's disk hides another's marker.
   for (const id of ["disks-layer", "trails-layer", "vehicles-layer"]) el("g", { id }, svg);
+  state.groups = new Map();  // the vehicles are drawn again on the new layers at the next frame
   const north = el("text", { x: MAP_W - 18, y: 16, "text-anchor": "middle" }, svg);
   north.textContent = "N ↑";
 }
@@ -58,8 +67,9 @@ function heatMap(scene) {
   for (let r = 0; r < rows; r++) {
     for (let c = 0; c < cols; c++) {
       const v = values[r * cols + c];
-      const rgb = lut[Math.min(lut.length - 1, Math.floor(v * (lut.length - 1)))];
       const k = ((rows - 1 - r) * cols + c) * 4;  // grid rows run from y_min up
+      if (v < 0) continue;  // outside the area: left transparent
+      const rgb = lut[Math.min(lut.length - 1, Math.floor(v * (lut.length - 1)))];
       img.data.set([rgb[0], rgb[1], rgb[2], 255], k);
     }
   }
