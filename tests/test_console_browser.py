@@ -30,6 +30,13 @@ pytestmark = [pytest.mark.slow, pytest.mark.solo, pytest.mark.asyncio,
               pytest.mark.xdist_group("flights")]  # fmt: skip
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 TIMEOUT_MS = 30_000
+# A new density for the page's file field: one mode north of the centre.
+CLUE = """[density]
+kind = "gaussian_mixture"
+means = [[0.3, 0.4]]
+covariances = [[[0.15, 0.0], [0.0, 0.15]]]
+weights = [1.0]
+"""
 
 
 def chromium() -> str:
@@ -108,6 +115,26 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                     timeout=TIMEOUT_MS,
                 )
                 await asyncio.sleep(4.0 / SPEEDUP)
+
+                # A new density from the page's file field: the map shows it, and the vehicles
+                # are drawn again on the redrawn map.
+                heat_before = await page.get_attribute("#map image", "href")
+                clue = tmp_path / "clue.toml"
+                clue.write_text(CLUE)
+                await page.fill("#density-file", str(clue))
+                await page.click("#density-form button[type=submit]")
+                await page.wait_for_function(
+                    "document.getElementById('answer').textContent.includes('ok: density')",
+                    timeout=TIMEOUT_MS,
+                )
+                await page.wait_for_function(
+                    "window.consoleState.scene.density_version === 1", timeout=TIMEOUT_MS
+                )
+                seen["heat_changed"] = heat_before != await page.get_attribute("#map image", "href")
+                await page.wait_for_function(
+                    "document.querySelectorAll('#map .vehicle').length === 5", timeout=TIMEOUT_MS
+                )
+                seen["redrawn"] = await markers(page)
                 shot = tmp_path / "console.png"
                 await page.screenshot(path=str(shot), full_page=True)
                 if target := os.environ.get("CONSOLE_SCREENSHOT"):
@@ -128,6 +155,8 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
     assert seen["paused_by_wrong"] is False
     assert "paused" in seen["phase_text"]
     assert seen["hover_speed"] < 0.15  # m/s, every vehicle, on the emulator's truth
+    assert seen["heat_changed"] is True
+    assert len(seen["redrawn"]) == 5
     assert seen["screenshot"] > 10_000
 
 
