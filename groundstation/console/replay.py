@@ -96,6 +96,7 @@ class ReplaySource:
         lasts = [times[-1] for times, _ in self._by_vehicle.values()]
         self.span = (min(self._m_t[0], *firsts), max(self._m_t[-1], *lasts))
         self._scenes = self._density_scenes(metrics)
+        self._scene_starts = [start for start, _ in self._scenes]
         self._series = self._chart_series()
 
     @staticmethod
@@ -129,7 +130,7 @@ class ReplaySource:
         """The scene at time t (None: the first): the density flown then."""
         if t is None:
             return self._scenes[0][1]
-        k = bisect.bisect_right([start for start, _ in self._scenes], t) - 1
+        k = bisect.bisect_right(self._scene_starts, t) - 1
         return self._scenes[max(k, 0)][1]
 
     def history(self) -> dict:

@@ -96,8 +96,7 @@ class ConsoleServer:
         self.clients: set[_Client] = set()
         self.disconnected: dict[str, int] = {}  # reason -> count
         self.frames_built = 0
-        self._scene_dict = source.scene()
-        self._scene = json.dumps(self._scene_dict)
+        self._scene = source.scene()
         self.scene_changes = 0  # a new density: the scene is sent again to every client
         self._runner: web.AppRunner | None = None
         self._tasks: list[asyncio.Task] = []
@@ -148,7 +147,7 @@ class ConsoleServer:
         return web.Response(text=_asset(name), content_type=STATIC[name])
 
     async def _scene_json(self, _request: web.Request) -> web.Response:
-        return web.Response(text=self._scene, content_type="application/json")
+        return web.Response(text=json.dumps(self._scene), content_type="application/json")
 
     # -- the stream -----------------------------------------------------------------------------
     async def _websocket(self, request: web.Request) -> web.StreamResponse:
@@ -192,7 +191,7 @@ class ConsoleServer:
     def _client_scene(self, client: _Client, scene: dict | None = None) -> str:
         """The scene (None: the current one) with what this client may do."""
         access = {"operator": client.operator, "token_refused": client.token_refused}
-        return json.dumps((scene or self._scene_dict) | access)
+        return json.dumps((scene or self._scene) | access)
 
     async def _handle(self, client: _Client, msg: dict) -> None:
         if msg["type"] == "command":
@@ -245,8 +244,8 @@ class ConsoleServer:
             text = json.dumps(self.source.frame())
             self.frames_built += 1
             scene = self.source.scene()
-            if scene is not self._scene_dict:
-                self._scene_dict, self._scene = scene, json.dumps(scene)
+            if scene is not self._scene:
+                self._scene = scene
                 self.scene_changes += 1
             for client in self.clients:
                 client.outbox.put(text)
