@@ -96,6 +96,26 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 )
                 seen["paused_by_wrong"] = service.supervisor.paused
 
+                # A new density from the page's file field: the map shows it, and the vehicles
+                # are drawn again on the redrawn map.
+                heat_before = await page.get_attribute("#map image", "href")
+                clue = tmp_path / "clue.toml"
+                clue.write_text(CLUE)
+                await page.fill("#density-file", str(clue))
+                await page.click("#density-form button[type=submit]")
+                await page.wait_for_function(
+                    "document.getElementById('answer').textContent.includes('ok: density')",
+                    timeout=TIMEOUT_MS,
+                )
+                await page.wait_for_function(
+                    "window.consoleState.scene.density_version === 1", timeout=TIMEOUT_MS
+                )
+                seen["heat_changed"] = heat_before != await page.get_attribute("#map image", "href")
+                await page.wait_for_function(
+                    "document.querySelectorAll('#map .vehicle').length === 5", timeout=TIMEOUT_MS
+                )
+                seen["redrawn"] = await markers(page)
+
                 # Pause from the operator's page: the vehicles hover, on the emulator's truth.
                 await page.click("button[data-command=pause]")
                 await page.wait_for_function(
@@ -116,25 +136,6 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 )
                 await asyncio.sleep(4.0 / SPEEDUP)
 
-                # A new density from the page's file field: the map shows it, and the vehicles
-                # are drawn again on the redrawn map.
-                heat_before = await page.get_attribute("#map image", "href")
-                clue = tmp_path / "clue.toml"
-                clue.write_text(CLUE)
-                await page.fill("#density-file", str(clue))
-                await page.click("#density-form button[type=submit]")
-                await page.wait_for_function(
-                    "document.getElementById('answer').textContent.includes('ok: density')",
-                    timeout=TIMEOUT_MS,
-                )
-                await page.wait_for_function(
-                    "window.consoleState.scene.density_version === 1", timeout=TIMEOUT_MS
-                )
-                seen["heat_changed"] = heat_before != await page.get_attribute("#map image", "href")
-                await page.wait_for_function(
-                    "document.querySelectorAll('#map .vehicle').length === 5", timeout=TIMEOUT_MS
-                )
-                seen["redrawn"] = await markers(page)
                 shot = tmp_path / "console.png"
                 await page.screenshot(path=str(shot), full_page=True)
                 if target := os.environ.get("CONSOLE_SCREENSHOT"):
