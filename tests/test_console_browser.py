@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from flights import SPEEDUP, WALL_TIMEOUT_S, fly, mission_phase
 from playwright.async_api import Page, async_playwright
+from playwright.async_api import TimeoutError as PlaywrightTimeout
 
 from groundstation.console.access import Access
 from groundstation.console.live import LiveSource
@@ -52,6 +53,18 @@ async def markers(page: Page) -> dict[int, tuple[float, float]]:
     )
 
 
+async def answered(page: Page, text: str) -> None:
+    """Wait until the page's answer line shows ``text``; a timeout names what it shows."""
+    try:
+        await page.wait_for_function(
+            f"document.getElementById('answer').textContent.includes({text!r})",
+            timeout=TIMEOUT_MS,
+        )
+    except PlaywrightTimeout:
+        shown = await page.text_content("#answer")
+        raise AssertionError(f"no {text!r} answer; the page shows {shown!r}") from None
+
+
 async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
     seen: dict[str, object] = {}
 
@@ -84,18 +97,6 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 )
                 seen["count"] = len(after)
 
-                # A page with a wrong token: read-only, and its command is refused.
-                wrong = await context.new_page()
-                await wrong.goto(server.url.split("?")[0] + "?token=not-the-token-at-all")
-                await wrong.wait_for_selector("#access.bad", timeout=TIMEOUT_MS)
-                seen["wrong_disabled"] = await wrong.is_disabled("button[data-command=pause]")
-                await wrong.evaluate("window.consoleSend({type: 'command', command: 'pause'})")
-                await wrong.wait_for_function(
-                    "document.getElementById('answer').textContent.includes('refused')",
-                    timeout=TIMEOUT_MS,
-                )
-                seen["paused_by_wrong"] = service.supervisor.paused
-
                 # A new density from the page's file field: the map shows it, and the vehicles
                 # are drawn again on the redrawn map.
                 heat_before = await page.get_attribute("#map image", "href")
@@ -103,10 +104,7 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 clue.write_text(CLUE)
                 await page.fill("#density-file", str(clue))
                 await page.click("#density-form button[type=submit]")
-                await page.wait_for_function(
-                    "document.getElementById('answer').textContent.includes('ok: density')",
-                    timeout=TIMEOUT_MS,
-                )
+                await answered(page, "ok: density")
                 await page.wait_for_function(
                     "window.consoleState.scene.density_version === 1", timeout=TIMEOUT_MS
                 )
@@ -116,12 +114,18 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 )
                 seen["redrawn"] = await markers(page)
 
+                # A page with a wrong token: read-only, and its command is refused.
+                wrong = await context.new_page()
+                await wrong.goto(server.url.split("?")[0] + "?token=not-the-token-at-all")
+                await wrong.wait_for_selector("#access.bad", timeout=TIMEOUT_MS)
+                seen["wrong_disabled"] = await wrong.is_disabled("button[data-command=pause]")
+                await wrong.evaluate("window.consoleSend({type: 'command', command: 'pause'})")
+                await answered(wrong, "refused")
+                seen["paused_by_wrong"] = service.supervisor.paused
+
                 # Pause from the operator's page: the vehicles hover, on the emulator's truth.
                 await page.click("button[data-command=pause]")
-                await page.wait_for_function(
-                    "document.getElementById('answer').textContent.includes('ok: paused')",
-                    timeout=TIMEOUT_MS,
-                )
+                await answered(page, "ok: paused")
                 paused_at = service.clock.now()
                 while service.clock.now() < paused_at + 3.0:
                     await asyncio.sleep(0.02)
@@ -130,10 +134,7 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
                 )
                 seen["phase_text"] = await page.text_content("#phase")
                 await page.click("button[data-command=resume]")
-                await page.wait_for_function(
-                    "document.getElementById('answer').textContent.includes('ok: resumed')",
-                    timeout=TIMEOUT_MS,
-                )
+                await answered(page, "ok: resumed")
                 await asyncio.sleep(4.0 / SPEEDUP)
 
                 shot = tmp_path / "console.png"
@@ -145,7 +146,9 @@ async def test_the_live_page_during_an_emulated_flight(tmp_path: Path) -> None:
         finally:
             await server.close()
 
-    flight = await fly(tmp_path, during=browse)
+    # Convergence held 30 s (6 s of wall time) rather than 5: the page's steps take a few
+    # seconds each, and a mission that ends refuses `density` and `pause`.
+    flight = await fly(tmp_path, during=browse, mission_changes={"converge_hold_s": 30.0})
     assert flight.service.supervisor.phase is SwarmPhase.DONE
     assert seen["count"] == 5
     assert seen["moved"] >= 3  # markers follow the vehicles
@@ -189,10 +192,15 @@ async def test_seeking_a_replay_puts_the_vehicles_where_states_csv_has_them(
                 shown = await markers(page)
                 t_shown = await page.evaluate("window.consoleState.last.t")
                 assert len(shown) == 5
+                # The frame's t is rounded to 0.01 s: a row within half of that may be on
+                # either side of the playhead.
                 for sysid, (x, y) in shown.items():
-                    mine = [r for r in rows if r["sysid"] == sysid and float(r["t"]) <= t_shown]
-                    assert x == pytest.approx(float(mine[-1]["x"]), abs=1e-4)
-                    assert y == pytest.approx(float(mine[-1]["y"]), abs=1e-4)
+                    mine = [
+                        r for r in rows if r["sysid"] == sysid and float(r["t"]) <= t_shown + 0.005
+                    ]
+                    near = mine[-2:] if float(mine[-1]["t"]) > t_shown - 0.005 else mine[-1:]
+                    placed = [(float(r["x"]), float(r["y"])) for r in near]
+                    assert any(math.dist((x, y), q) <= 1e-4 for q in placed), (sysid, x, y, placed)
             await browser.close()
     finally:
         await server.close()
