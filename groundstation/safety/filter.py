@@ -56,8 +56,8 @@ may be off by c_i (its position uncertainty) is given clearance c_i: pair (i, j)
 d_safe + c_i + c_j, robot i keeps d_safe + c_i from an obstacle (plus the obstacle's margin)
 and fence_margin + c_i from the fence (the box sides and the walls of a polygon domain). The
 true distance then stays ≥ d_safe, and the true position inside the fence, while each report is
-within its c of the truth. The
-filter is built for clearances up to `max_clearance`, which sizes its neighbour reach and r*.
+within its c of the truth. The filter is built for clearances up to `max_clearance`, which sizes
+its neighbour reach and r*.
 """
 
 from __future__ import annotations
